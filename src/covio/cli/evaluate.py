@@ -1,0 +1,181 @@
+"""``covio evaluate`` (alias ``covio eval``): KITTI t_err/r_err, ATE and RPE of an estimate.
+
+Either one pair of files (``--gt GT --est EST``) or a run directory (``covio evaluate RUN_DIR``,
+layout in :mod:`covio.evaluation.rundir`), whose sequences are evaluated one by one and pooled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from covio.evaluation import EvaluationError
+from covio.evaluation.formats import FORMATS
+from covio.evaluation.kitti import (
+    DEFAULT_LENGTHS_M,
+    KittiEvaluation,
+    SegmentErrors,
+    parse_lengths,
+)
+from covio.evaluation.metrics import TrajectoryMetrics, evaluate_trajectory, load_pair
+from covio.evaluation.rundir import find_run_sequences
+from covio.evaluation.trajectory import ALIGNMENTS, Trajectory
+from covio.io import atomic_write_text
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "evaluate",
+        aliases=["eval"],
+        help="KITTI t_err/r_err, ATE and RPE of an estimated trajectory",
+        description=(
+            "Evaluate an estimated trajectory against its ground truth, or every sequence of a "
+            "run directory. KITTI errors as the official devkit (segments of 100..800 m every "
+            "10 frames, unaligned, pooled mean); ATE after --align; RPE over frame pairs."
+        ),
+    )
+    parser.add_argument("run_dir", nargs="?", type=Path, help="a run directory to evaluate")
+    parser.add_argument("--gt", type=Path, help="ground-truth trajectory file")
+    parser.add_argument("--est", "--pred", dest="est", type=Path, help="estimated trajectory")
+    parser.add_argument("--format", choices=FORMATS, default="kitti", help="file format")
+    parser.add_argument(
+        "--lengths",
+        type=_lengths,
+        default=DEFAULT_LENGTHS_M,
+        help="comma-separated segment lengths in metres (default 100,200,...,800)",
+    )
+    parser.add_argument(
+        "--align", choices=ALIGNMENTS, default="se3", help="alignment before ATE (default se3)"
+    )
+    parser.add_argument("--delta", type=int, default=1, help="RPE frame distance (default 1)")
+    parser.add_argument(
+        "--precision",
+        choices=("devkit", "float64"),
+        default="devkit",
+        help="devkit: the official devkit's float32 steps (default); float64: double precision",
+    )
+    parser.add_argument(
+        "--max-time-diff",
+        type=float,
+        default=0.01,
+        help="TUM only: max timestamp difference (s) when associating poses (default 0.01)",
+    )
+    parser.add_argument("--out", type=Path, help="also write the metrics as JSON to this file")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    parser.set_defaults(func=run)
+
+
+def _lengths(text: str) -> tuple[float, ...]:
+    try:
+        return parse_lengths(text)
+    except EvaluationError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.run_dir is not None:
+            if args.gt is not None or args.est is not None:
+                raise EvaluationError("give either RUN_DIR or --gt and --est, not both")
+            results = _evaluate_run_dir(args)
+        else:
+            if args.gt is None or args.est is None:
+                raise EvaluationError("give --gt and --est (or a run directory)")
+            gt, est = load_pair(args.gt, args.est, args.format, args.max_time_diff)
+            results = {args.est.stem: _evaluate(gt, est, args.est.stem, args)}
+    except EvaluationError as exc:
+        print(f"covio {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+    output = _to_json(results)
+    if args.out is not None:
+        atomic_write_text(args.out, json.dumps(output, indent=2) + "\n")
+    if args.json:
+        print(json.dumps(output, indent=2))
+    else:
+        print(_table(results))
+    return 0
+
+
+def _evaluate(
+    gt: Trajectory, est: Trajectory, name: str, args: argparse.Namespace
+) -> TrajectoryMetrics:
+    return evaluate_trajectory(
+        gt,
+        est,
+        sequence=name,
+        lengths_m=args.lengths,
+        alignment=args.align,
+        rpe_delta_frames=args.delta,
+        precision=args.precision,
+    )
+
+
+def _evaluate_run_dir(args: argparse.Namespace) -> dict[str, TrajectoryMetrics]:
+    results = {}
+    for sequence in find_run_sequences(args.run_dir):
+        if sequence.ground_truth is None:
+            print(
+                f"covio {args.command}: {sequence.name}: no ground truth, skipped", file=sys.stderr
+            )
+            continue
+        gt, est = load_pair(sequence.ground_truth, sequence.estimate, sequence.format)
+        results[sequence.name] = _evaluate(gt, est, sequence.name, args)
+    if not results:
+        raise EvaluationError("no sequence with a ground truth", source=args.run_dir)
+    return results
+
+
+def _pooled(results: dict[str, TrajectoryMetrics]) -> KittiEvaluation:
+    evaluations = [m.kitti for m in results.values() if m.kitti is not None]
+    segments = SegmentErrors.concatenate([e.segments for e in evaluations])
+    return KittiEvaluation(segments, evaluations[0].lengths_m, evaluations[0].precision)
+
+
+def _to_json(results: dict[str, TrajectoryMetrics]) -> dict[str, object]:
+    """One sequence: its metrics object. Several: the pooled KITTI means at top level, then
+    ``sequences``."""
+    if len(results) == 1:
+        return next(iter(results.values())).to_dict()
+    return {
+        **_pooled(results).overall.to_dict(),
+        "sequences": {name: metrics.to_dict() for name, metrics in results.items()},
+    }
+
+
+def _table(results: dict[str, TrajectoryMetrics]) -> str:
+    first = next(iter(results.values()))
+    lengths = first.kitti.lengths_m if first.kitti is not None else ()
+    lines = [
+        f"KITTI errors over segments of {', '.join(f'{x:g}' for x in lengths)} m "
+        f"(devkit, unaligned); ATE after {first.ate.alignment} alignment; "
+        f"RPE over pairs {first.rpe.delta_frames} frame(s) apart (RMSE)",
+        f"{'sequence':<16}{'frames':>8}{'length m':>10}{'t_err %':>10}{'r_err deg/100m':>16}"
+        f"{'r_err deg/m':>13}{'segments':>10}{'ATE m':>10}{'RPE m':>10}{'RPE deg':>10}",
+    ]
+    for name, metrics in results.items():
+        assert metrics.kitti is not None  # the CLI requires segments
+        summary = metrics.kitti.overall
+        lines.append(
+            f"{name:<16}{metrics.frames:>8}{metrics.path_length_m:>10.1f}"
+            f"{summary.t_err_percent:>10.4f}{summary.r_err_deg_per_100m:>16.4f}"
+            f"{summary.r_err_deg_per_m:>13.6f}{summary.segments:>10}{metrics.ate.rmse_m:>10.4f}"
+            f"{metrics.rpe.translation_rmse_m:>10.4f}{metrics.rpe.rotation_rmse_deg:>10.4f}"
+        )
+    pooled = _pooled(results)
+    if len(results) > 1:
+        summary = pooled.overall
+        lines.append(
+            f"{'all (pooled)':<16}{'':>8}{'':>10}{summary.t_err_percent:>10.4f}"
+            f"{summary.r_err_deg_per_100m:>16.4f}{summary.r_err_deg_per_m:>13.6f}"
+            f"{summary.segments:>10}"
+        )
+    lines.append("")
+    lines.append(f"{'length m':<16}{'t_err %':>10}{'r_err deg/100m':>16}{'segments':>10}")
+    for length, summary in pooled.per_length().items():
+        lines.append(
+            f"{length:<16g}{summary.t_err_percent:>10.4f}{summary.r_err_deg_per_100m:>16.4f}"
+            f"{summary.segments:>10}"
+        )
+    return "\n".join(lines)

@@ -1,0 +1,55 @@
+"""``covio synth``: render a synthetic sequence into the KITTI odometry layout."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from covio.synth import SyntheticSequence, list_domains, load_domain
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "synth",
+        help="render a synthetic driving sequence (KITTI layout + depth + IMU)",
+        description=(
+            "Render a drive through a synthetic domain and write it in the KITTI odometry layout: "
+            "OUT/sequences/ID/image_2/*.png, calib.txt (P0-P3), times.txt, OUT/poses/ID.txt, plus "
+            "depth_2/*.png (uint16, metres*256, 0 = sky), imu.csv (speed, gyro, accelerometer at "
+            "the IMU rate) and covio.yaml (domain config and seed, enough to reproduce it)."
+        ),
+    )
+    p.add_argument("--list", action="store_true", help="list the built-in domains and exit")
+    p.add_argument(
+        "--domain", default="sunny_city", help="built-in domain name or a domain YAML file"
+    )
+    p.add_argument("--frames", type=int, default=100, help="number of frames (default 100)")
+    p.add_argument("--height", type=int, default=192, help="image height in pixels (default 192)")
+    p.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--sequence-id", default="00", help="KITTI sequence id to write (default 00)")
+    p.add_argument("--out", type=Path, help="dataset root to write into")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list:
+        for name in list_domains():
+            cfg = load_domain(name)
+            print(f"{name:14s} {cfg.description}")
+        return 0
+    if args.out is None:
+        raise SystemExit("covio synth: error: --out is required (or use --list)")
+    try:
+        seq = SyntheticSequence(args.domain, args.frames, args.height, args.width, args.seed)
+    except ValueError as exc:
+        raise SystemExit(f"covio synth: error: {exc}") from None
+    from covio.synth.export import write_synthetic
+
+    seq_dir = write_synthetic(seq, args.out, args.sequence_id, progress=not args.no_progress)
+    print(
+        f"wrote {len(seq)} frames of {seq.domain} ({args.width}x{args.height}, "
+        f"seed {args.seed}) to {seq_dir}"
+    )
+    return 0

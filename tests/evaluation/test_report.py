@@ -1,0 +1,130 @@
+"""The run directory, `covio report` and `covio evaluate` on a small run made here."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from covio.cli import evaluate as evaluate_cli
+from covio.cli import report as report_cli
+from covio.evaluation import (
+    EvaluationError,
+    Similarity,
+    Trajectory,
+    build_transfer_matrix,
+    write_kitti,
+)
+from covio.evaluation.report import render_report
+from covio.evaluation.rundir import find_run_sequences, read_log, write_run_sequence
+
+from .conftest import wiggly
+
+
+def covio(*argv: str) -> int:
+    """Run our subcommands the way `covio` does, without needing the other subcommands."""
+    parser = argparse.ArgumentParser(prog="covio")
+    subparsers = parser.add_subparsers(dest="command")
+    evaluate_cli.register(subparsers)
+    report_cli.register(subparsers)
+    args = parser.parse_args(list(argv))
+    return int(args.func(args))
+
+
+@pytest.fixture
+def run_dir(tmp_path: Path) -> Path:
+    run = tmp_path / "run"
+    gt = wiggly(260)
+    noisy = Trajectory(
+        Similarity(np.eye(3), np.zeros(3), 1.02).apply_to_poses(gt.poses)
+    )  # 2 % long
+    frames = np.arange(260)
+    write_run_sequence(
+        run,
+        "04",
+        noisy,
+        gt,
+        metrics={"fps": 12.5, "buffer": {"size": 100}},
+        log={
+            "frame": frames,
+            "loss": np.exp(-frames / 50.0),
+            "buffer_size": np.minimum(frames, 100),
+        },
+    )
+    short = Trajectory(wiggly(30, seed=3).poses, 0.1 * np.arange(30))
+    write_run_sequence(run, "05", short, short, format="tum")  # too short for 100 m
+    write_run_sequence(run, "06", wiggly(20, seed=4))  # no ground truth
+    (run / "run.json").write_text(json.dumps({"checkpoint": "source.pt", "lr": 1e-4}))
+    matrix = build_transfer_matrix(["04", "05"], lambda _: (1.0, 0.5), lambda _: (2.0, 1.0))
+    matrix.save(run)
+    return run
+
+
+def test_run_directory_layout(run_dir: Path) -> None:
+    sequences = find_run_sequences(run_dir)
+    assert [s.name for s in sequences] == ["04", "05", "06"]
+    assert [s.format for s in sequences] == ["kitti", "tum", "kitti"]
+    assert sequences[0].log is not None and sequences[0].metrics is not None
+    assert sequences[2].ground_truth is None
+    log = read_log(sequences[0].log)
+    assert log["buffer_size"][-1] == 100.0
+
+
+def test_report_is_one_self_contained_page(run_dir: Path) -> None:
+    path = render_report(run_dir)
+    assert path == run_dir / "report.html"
+    page = path.read_text()
+    images = re.findall(r'<img alt="[^"]*" src="data:image/png;base64,([A-Za-z0-9+/=]+)">', page)
+    # 04: trajectory, errors by length, log; 05 and 06: trajectory; the transfer heat map
+    assert len(images) == 6
+    assert not re.search(r"(src|href)=\"(?!data:)", page)  # nothing to fetch
+    assert "http" not in page
+    assert "Transfer matrix" in page and "after 05" in page
+    assert "source.pt" in page and "buffer.size" in page
+    assert "no segment" in page and "no ground truth" in page
+
+
+def test_report_of_a_missing_run_dir(tmp_path: Path) -> None:
+    with pytest.raises(EvaluationError, match="does not exist"):
+        render_report(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    assert covio("report", str(tmp_path / "empty")) == 1
+
+
+def test_cli_report_and_evaluate_run_dir(run_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert covio("report", str(run_dir), "--out", str(run_dir / "r.html")) == 0
+    assert (run_dir / "r.html").is_file()
+    capsys.readouterr()
+    # 05 is 30 frames long: no segment of 100 m, a clear error
+    assert covio("evaluate", str(run_dir)) == 1
+    assert "'05' has no segment" in capsys.readouterr().err
+    assert covio("evaluate", str(run_dir), "--lengths", "5,10", "--json") == 0
+    output = json.loads(capsys.readouterr().out)
+    assert set(output["sequences"]) == {"04", "05"}
+    assert output["segments"] == sum(s["segments"] for s in output["sequences"].values())
+
+
+def test_cli_evaluate_a_pair(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    gt, est = wiggly(250), wiggly(250, seed=5)
+    write_kitti(tmp_path / "gt.txt", gt)
+    write_kitti(tmp_path / "est.txt", est)
+    code = covio(
+        "eval", "--gt", str(tmp_path / "gt.txt"), "--pred", str(tmp_path / "est.txt"),
+        "--align", "sim3", "--out", str(tmp_path / "m.json"),
+    )  # fmt: skip
+    assert code == 0
+    assert "t_err %" in capsys.readouterr().out
+    metrics = json.loads((tmp_path / "m.json").read_text())
+    for key in ("t_err_percent", "r_err_deg_per_100m", "r_err_deg_per_m", "segments", "ate_m"):
+        assert key in metrics
+    assert metrics["alignment"] == "sim3"
+    write_kitti(tmp_path / "short.txt", wiggly(200))
+    assert (
+        covio("evaluate", "--gt", str(tmp_path / "gt.txt"), "--est", str(tmp_path / "short.txt"))
+        == 1
+    )
+    assert "short.txt, line 201: has 200 poses" in capsys.readouterr().err
