@@ -1,0 +1,563 @@
+"""The fixed-size, diversity-maximising replay buffer of CoVIO.
+
+Two layers:
+
+* :class:`DiversitySelector` — the selection logic alone, for any stream of feature vectors
+  (other continual-learning tasks can use it): which keys to keep so that the kept set is as
+  diverse as possible under a size limit.
+* :class:`ReplayBuffer` — CoVIO's buffer of triplets: images at network resolution (kept decoded
+  in memory, stored losslessly compressed on disk), intrinsics, IMU distances and the image
+  feature; uniform sampling without replacement; persistence that reloads exactly.
+
+Rules (the paper's, as defaults):
+
+* Feature of a triplet: the last DepthNet-encoder feature map of the un-augmented centre image,
+  global-average-pooled and L2-normalised; similarity is the cosine (a dot product here).
+* Add the newcomer iff its maximum similarity to the buffer is below ``threshold`` (0.95); the
+  first one is always added.
+* When the buffer would exceed ``max_size``, remove ``argmax_i sum_{j != i} sim(i, j)`` over the
+  buffer *including* the newcomer — which may itself be removed at once. Ties go to the oldest.
+* The pairwise similarity matrix and its row sums are kept up to date incrementally: an offer
+  costs O(N·d) (one matrix-vector product) plus O(N) bookkeeping, never an O(N²) recompute.
+
+Alternative policies for ablations, through the same interface: ``"fifo"`` (evict the oldest),
+``"reservoir"`` (reservoir sampling: random eviction that keeps a uniform sample of the stream),
+and ``use_diversity_test=False`` (every newcomer is a candidate).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+from collections.abc import Hashable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from PIL import Image
+
+from covio.io import atomic_write, atomic_write_bytes, atomic_write_text
+
+__all__ = ["DiversitySelector", "ReplayBuffer", "ReplaySample", "SampleDraw"]
+
+Policy = Literal["diversity", "fifo", "reservoir"]
+BUFFER_FORMAT_VERSION = 1
+
+
+class DiversitySelector:
+    """Keeps at most ``max_size`` keys whose features are as mutually dissimilar as possible.
+
+    Args:
+        max_size: maximum number of kept keys; ``None`` for unlimited (ablations).
+        threshold: a newcomer is admitted only if its maximum cosine similarity to every kept
+            feature is below this (ignored with ``use_diversity_test=False``).
+        policy: eviction rule when over size: ``"diversity"`` (paper), ``"fifo"`` or
+            ``"reservoir"``.
+        use_diversity_test: apply the threshold test before admitting a newcomer.
+        seed: random seed of the reservoir policy.
+
+    Features are L2-normalised on entry (a zero vector is rejected).
+    """
+
+    def __init__(
+        self,
+        max_size: int | None = 100,
+        threshold: float = 0.95,
+        *,
+        policy: Policy = "diversity",
+        use_diversity_test: bool = True,
+        seed: int = 0,
+    ) -> None:
+        if max_size is not None and max_size < 1:
+            raise ValueError(f"max_size must be >= 1 or None, got {max_size}")
+        if policy not in ("diversity", "fifo", "reservoir"):
+            raise ValueError(f"unknown policy {policy!r}")
+        self.max_size = max_size
+        self.threshold = float(threshold)
+        self.policy: Policy = policy
+        self.use_diversity_test = use_diversity_test
+        self._rng = np.random.default_rng(seed)
+        self._keys: list[Hashable] = []
+        self._arrival: list[int] = []  # arrival counter of each slot (oldest = smallest)
+        self._features = np.zeros((0, 0))
+        self._similarity = np.zeros((0, 0))
+        self._row_sums = np.zeros(0)  # sum over j != i of similarity(i, j)
+        self._count = 0  # slots in use
+        self._offered = 0  # newcomers that passed the diversity test (reservoir's n)
+        self._arrivals = 0
+
+    # --- queries ------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._count
+
+    def keys(self) -> list[Hashable]:
+        """The kept keys, in slot order."""
+        return list(self._keys)
+
+    def features(self) -> np.ndarray:
+        """``(N, d)`` L2-normalised features of the kept keys, in slot order."""
+        return self._features[: self._count].copy()
+
+    def similarity_matrix(self) -> np.ndarray:
+        """``(N, N)`` cosine similarities of the kept keys (slot order, diagonal 1)."""
+        return self._similarity[: self._count, : self._count].copy()
+
+    def max_similarity(self, feature: np.ndarray) -> float:
+        """Largest cosine similarity of ``feature`` to a kept feature (-inf when empty)."""
+        if self._count == 0:
+            return float("-inf")
+        f = self._normalise(feature)
+        return float(np.max(self._features[: self._count] @ f))
+
+    # --- updates ------------------------------------------------------------------------------
+    def offer(self, feature: np.ndarray, key: Hashable) -> tuple[bool, Hashable | None]:
+        """Offer a newcomer. Returns ``(added, evicted_key)``.
+
+        ``added`` is False when the newcomer failed the diversity test (``evicted_key`` None)
+        or when it was admitted and then chosen for eviction at once (``evicted_key`` is then
+        the newcomer's own key). Otherwise ``evicted_key`` is the key removed to make room, or
+        None.
+        """
+        if key in self._keys:
+            raise KeyError(f"key {key!r} is already in the selector")
+        f = self._normalise(feature)
+        n = self._count
+        if n == 0:
+            self._ensure_capacity(1, f.size)
+        elif f.size != self._features.shape[1]:
+            raise ValueError(f"feature has {f.size} dims, the selector {self._features.shape[1]}")
+        sims = self._features[:n] @ f
+        if n and self.use_diversity_test and float(np.max(sims)) >= self.threshold:
+            return False, None
+        self._offered += 1
+        if self.policy == "reservoir" and self.max_size is not None and n >= self.max_size:
+            # Reservoir sampling: the newcomer replaces a uniformly chosen slot with
+            # probability max_size / offered, so the kept set stays a uniform sample.
+            j = int(self._rng.integers(self._offered))
+            if j >= self.max_size:
+                return False, key
+            evicted = self._keys[j]
+            self._remove_slot(j)
+            self._append(f, key, self._features[: self._count] @ f)
+            return True, evicted
+        self._append(f, key, sims)
+        if self.max_size is None or self._count <= self.max_size:
+            return True, None
+        evicted = self.evict_one()
+        return evicted != key, evicted
+
+    def evict_one(self) -> Hashable:
+        """Remove one key by the policy's rule and return it (e.g. to meet a storage budget)."""
+        if self._count == 0:
+            raise IndexError("nothing to evict")
+        if self.policy == "diversity":
+            slot = int(np.argmax(self._row_sums[: self._count]))
+            # argmax returns the first maximum in slot order; make ties go to the oldest.
+            best = self._row_sums[slot]
+            ties = np.flatnonzero(self._row_sums[: self._count] == best)
+            if ties.size > 1:
+                slot = int(ties[np.argmin(np.asarray(self._arrival)[ties])])
+        elif self.policy == "fifo":
+            slot = int(np.argmin(self._arrival))
+        else:
+            slot = int(self._rng.integers(self._count))
+        key = self._keys[slot]
+        self._remove_slot(slot)
+        return key
+
+    def remove(self, key: Hashable) -> None:
+        """Remove a key (e.g. a sample whose files are gone)."""
+        self._remove_slot(self._keys.index(key))
+
+    # --- internals ----------------------------------------------------------------------------
+    @staticmethod
+    def _normalise(feature: np.ndarray) -> np.ndarray:
+        f = np.asarray(feature, dtype=np.float64).reshape(-1)
+        norm = float(np.linalg.norm(f))
+        if not np.isfinite(norm) or norm == 0.0:
+            raise ValueError("feature must be finite and non-zero")
+        return f / norm
+
+    def _ensure_capacity(self, needed: int, dims: int) -> None:
+        cap = self._similarity.shape[0]
+        if needed <= cap and self._features.shape[1] == dims:
+            return
+        new_cap = max(needed, 2 * cap, 8)
+        if self.max_size is not None:
+            new_cap = max(needed, min(new_cap, self.max_size + 1))
+        features = np.zeros((new_cap, dims))
+        similarity = np.zeros((new_cap, new_cap))
+        row_sums = np.zeros(new_cap)
+        n = self._count
+        if n:
+            features[:n] = self._features[:n]
+            similarity[:n, :n] = self._similarity[:n, :n]
+            row_sums[:n] = self._row_sums[:n]
+        self._features, self._similarity, self._row_sums = features, similarity, row_sums
+
+    def _append(self, f: np.ndarray, key: Hashable, sims: np.ndarray) -> None:
+        n = self._count
+        self._ensure_capacity(n + 1, f.size)
+        self._features[n] = f
+        self._similarity[n, :n] = sims
+        self._similarity[:n, n] = sims
+        self._similarity[n, n] = 1.0
+        self._row_sums[:n] += sims
+        self._row_sums[n] = float(np.sum(sims))
+        self._keys.append(key)
+        self._arrival.append(self._arrivals)
+        self._arrivals += 1
+        self._count = n + 1
+
+    def _remove_slot(self, slot: int) -> None:
+        n = self._count
+        last = n - 1
+        self._row_sums[:n] -= self._similarity[:n, slot]
+        if slot != last:
+            # Move the last slot into the hole: O(N), and the matrix stays dense.
+            self._features[slot] = self._features[last]
+            self._similarity[slot, :n] = self._similarity[last, :n]
+            self._similarity[:n, slot] = self._similarity[:n, last]
+            self._similarity[slot, slot] = 1.0
+            self._row_sums[slot] = self._row_sums[last]
+            self._keys[slot] = self._keys[last]
+            self._arrival[slot] = self._arrival[last]
+        self._similarity[last, :n] = 0.0
+        self._similarity[:n, last] = 0.0
+        self._row_sums[last] = 0.0
+        self._keys.pop()
+        self._arrival.pop()
+        self._count = last
+
+    # --- persistence --------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly (arrays stay numpy arrays)."""
+        n = self._count
+        return {
+            "max_size": self.max_size,
+            "threshold": self.threshold,
+            "policy": self.policy,
+            "use_diversity_test": self.use_diversity_test,
+            "keys": list(self._keys),
+            "arrival": list(self._arrival),
+            "arrivals": self._arrivals,
+            "offered": self._offered,
+            "features": self._features[:n].copy(),
+            "similarity": self._similarity[:n, :n].copy(),
+            "row_sums": self._row_sums[:n].copy(),
+            "rng": self._rng.bit_generator.state,
+        }
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, Any]) -> DiversitySelector:
+        sel = cls(
+            state["max_size"],
+            state["threshold"],
+            policy=state["policy"],
+            use_diversity_test=state["use_diversity_test"],
+        )
+        features = np.asarray(state["features"], dtype=np.float64)
+        n = len(state["keys"])
+        if features.shape[0] != n:
+            raise ValueError(f"selector state has {n} keys but {features.shape[0]} features")
+        if n:
+            sel._ensure_capacity(n, features.shape[1])
+            sel._features[:n] = features
+            sel._similarity[:n, :n] = state["similarity"]
+            sel._row_sums[:n] = state["row_sums"]
+        sel._keys = list(state["keys"])
+        sel._arrival = [int(a) for a in state["arrival"]]
+        sel._arrivals = int(state["arrivals"])
+        sel._offered = int(state["offered"])
+        sel._count = n
+        sel._rng.bit_generator.state = state["rng"]
+        return sel
+
+
+@dataclass(frozen=True)
+class ReplaySample:
+    """One stored triplet at network resolution.
+
+    Attributes:
+        key: unique id (e.g. ``"<sequence>/<frame index>"``).
+        images: ``(3, H, W, 3)`` uint8, frames (t-2, t-1, t); the centre is the target.
+        intrinsics: ``(3, 3)`` pixels, for ``H × W``.
+        distances_m: ``(2,)`` IMU distances t-2 → t-1 and t-1 → t in metres.
+        feature: ``(d,)`` the L2-normalised DepthNet-encoder feature of the centre image.
+        meta: free-form JSON-serialisable information (sequence, frame index, ...).
+    """
+
+    key: str
+    images: np.ndarray
+    intrinsics: np.ndarray
+    distances_m: np.ndarray
+    feature: np.ndarray
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SampleDraw:
+    """The result of :meth:`ReplayBuffer.sample`: the samples and whether fewer were
+    available than asked for (to be said in the per-frame log)."""
+
+    samples: list[ReplaySample]
+    requested: int
+
+    @property
+    def short(self) -> bool:
+        return len(self.samples) < self.requested
+
+
+def _encode_triplet(images: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    Image.fromarray(np.concatenate(list(images), axis=0)).save(
+        buffer, format="PNG", compress_level=1
+    )
+    return buffer.getvalue()
+
+
+def _decode_triplet(data: bytes, path: Path) -> np.ndarray:
+    with Image.open(io.BytesIO(data)) as img:
+        stacked = np.asarray(img.convert("RGB"))
+    if stacked.shape[0] % 3:
+        raise ValueError(
+            f"{path}: a stored triplet must stack 3 images, got height {stacked.shape[0]}"
+        )
+    return stacked.reshape(3, stacked.shape[0] // 3, stacked.shape[1], 3)
+
+
+class ReplayBuffer:
+    """CoVIO's replay buffer of triplets (see the module docstring for the rules).
+
+    Args:
+        max_size: maximum number of samples (default 100); ``None`` for unlimited.
+        threshold: diversity threshold on the cosine similarity (default 0.95).
+        policy, use_diversity_test, seed: see :class:`DiversitySelector`.
+        max_bytes: optional storage budget: the compressed size of all stored images; samples
+            are evicted by the policy's rule until it holds.
+        directory: where the buffer persists itself (``None``: memory only). Each added sample
+            is written at once as ``samples/<n>.png`` (the three frames stacked vertically,
+            lossless) and ``index.json`` + ``selector.npz`` are rewritten atomically, so a crash
+            at any moment leaves a loadable buffer.
+
+    Images stay decoded in memory, so drawing a sample never re-decodes or resizes anything.
+    """
+
+    def __init__(
+        self,
+        max_size: int | None = 100,
+        threshold: float = 0.95,
+        *,
+        policy: Policy = "diversity",
+        use_diversity_test: bool = True,
+        max_bytes: int | None = None,
+        seed: int = 0,
+        directory: str | Path | None = None,
+    ) -> None:
+        self.selector = DiversitySelector(
+            max_size, threshold, policy=policy, use_diversity_test=use_diversity_test, seed=seed
+        )
+        self.max_bytes = max_bytes
+        self._samples: dict[str, ReplaySample] = {}
+        self._files: dict[str, str] = {}
+        self._sizes: dict[str, int] = {}
+        self._next_file = 0
+        self._removed_files: list[str] = []
+        self._rng = np.random.default_rng([seed, 1])
+        self.directory = None if directory is None else Path(directory)
+
+    def __len__(self) -> int:
+        return len(self.selector)
+
+    def __contains__(self, key: str) -> bool:
+        return key in self._samples
+
+    def keys(self) -> list[str]:
+        return [str(k) for k in self.selector.keys()]
+
+    def samples(self) -> list[ReplaySample]:
+        return [self._samples[k] for k in self.keys()]
+
+    @property
+    def stored_bytes(self) -> int:
+        return sum(self._sizes.values())
+
+    def offer(self, sample: ReplaySample) -> tuple[bool, list[str]]:
+        """Offer a triplet. Returns ``(added, evicted_keys)``; a newcomer evicted at once is
+        reported as not added (and not listed)."""
+        images = np.asarray(sample.images)
+        if (
+            images.dtype != np.uint8
+            or images.ndim != 4
+            or images.shape[0] != 3
+            or images.shape[3] != 3
+        ):
+            raise ValueError(
+                f"sample {sample.key}: images must be (3, H, W, 3) uint8, "
+                f"got {images.dtype} {images.shape}"
+            )
+        added, evicted = self.selector.offer(sample.feature, sample.key)
+        if not added:
+            return False, []
+        encoded = _encode_triplet(images)
+        self._samples[sample.key] = sample
+        self._sizes[sample.key] = len(encoded)
+        self._files[sample.key] = f"{self._next_file:08d}.png"
+        self._next_file += 1
+        evicted_keys = [] if evicted is None else [str(evicted)]
+        if evicted is not None:
+            self._forget(str(evicted))
+        if self.max_bytes is not None:
+            while self.stored_bytes > self.max_bytes and len(self.selector) > 1:
+                evicted_keys.append(str(self.selector.evict_one()))
+                self._forget(evicted_keys[-1])
+        still_in = sample.key in self._samples
+        if self.directory is not None:
+            if still_in:
+                atomic_write_bytes(self.directory / "samples" / self._files[sample.key], encoded)
+            self._write_index()
+            # Files of evicted samples go only after the index no longer names them.
+            for name in self._removed_files:
+                (self.directory / "samples" / name).unlink(missing_ok=True)
+        self._removed_files.clear()
+        return still_in, [k for k in evicted_keys if k != sample.key]
+
+    def _forget(self, key: str) -> None:
+        self._samples.pop(key, None)
+        self._sizes.pop(key, None)
+        name = self._files.pop(key, None)
+        if name is not None:
+            self._removed_files.append(name)
+
+    def sample(self, count: int, exclude: str | None = None) -> SampleDraw:
+        """Up to ``count`` samples drawn uniformly without replacement, never ``exclude``
+        (the current frame's key). Fewer available → all of them (``draw.short`` is True)."""
+        if count < 0:
+            raise ValueError("count must be >= 0")
+        candidates = [k for k in self.keys() if k != exclude]
+        take = min(count, len(candidates))
+        picks: list[int] = []
+        if take:
+            picks = [int(i) for i in self._rng.choice(len(candidates), size=take, replace=False)]
+        return SampleDraw([self._samples[candidates[i]] for i in picks], count)
+
+    # --- persistence --------------------------------------------------------------------------
+    def _write_index(self) -> None:
+        assert self.directory is not None
+        state = self.selector.state_dict()
+        arrays = {k: state.pop(k) for k in ("features", "similarity", "row_sums")}
+        arrays["sample_features"] = (
+            np.stack([np.asarray(self._samples[k].feature, dtype=np.float32) for k in self.keys()])
+            if len(self)
+            else np.zeros((0, 0), np.float32)
+        )
+
+        def write_npz(tmp: Path) -> None:
+            with open(tmp, "wb") as handle:
+                np.savez(handle, **arrays)
+
+        entries = []
+        for key in self.keys():
+            s = self._samples[key]
+            entries.append(
+                {
+                    "key": key,
+                    "file": self._files[key],
+                    "bytes": self._sizes[key],
+                    "intrinsics": np.asarray(s.intrinsics).tolist(),
+                    "distances_m": np.asarray(s.distances_m).tolist(),
+                    "meta": s.meta,
+                }
+            )
+        index = {
+            "version": BUFFER_FORMAT_VERSION,
+            "selector": {**state, "rng": state["rng"]},
+            "max_bytes": self.max_bytes,
+            "next_file": self._next_file,
+            "sampling_rng": self._rng.bit_generator.state,
+            "samples": entries,
+        }
+        # Arrays first, index last: the index names what is valid.
+        atomic_write(self.directory / "selector.npz", write_npz)
+        atomic_write_text(self.directory / "index.json", json.dumps(index, indent=1))
+
+    def save(self, directory: str | Path | None = None) -> Path:
+        """Write the whole buffer to ``directory`` (default: its own) and return it."""
+        target = Path(directory) if directory is not None else self.directory
+        if target is None:
+            raise ValueError("no directory given")
+        if self.directory is not None and target.resolve() == self.directory.resolve():
+            self._write_index()
+            return target
+        (target / "samples").mkdir(parents=True, exist_ok=True)
+        for key in self.keys():
+            atomic_write_bytes(
+                target / "samples" / self._files[key], _encode_triplet(self._samples[key].images)
+            )
+        previous, self.directory = self.directory, target
+        try:
+            self._write_index()
+        finally:
+            self.directory = previous
+        return target
+
+    @classmethod
+    def load(cls, directory: str | Path, *, attach: bool = True) -> ReplayBuffer:
+        """Load a buffer saved in ``directory``. With ``attach`` it keeps persisting there."""
+        directory = Path(directory)
+        index_path = directory / "index.json"
+        if not index_path.is_file():
+            raise FileNotFoundError(f"{index_path}: no replay buffer index")
+        index = json.loads(index_path.read_text())
+        if index.get("version") != BUFFER_FORMAT_VERSION:
+            raise ValueError(f"{index_path}: unsupported buffer version {index.get('version')}")
+        with np.load(directory / "selector.npz") as arrays:
+            state = dict(index["selector"])
+            state["features"] = arrays["features"]
+            state["similarity"] = arrays["similarity"]
+            state["row_sums"] = arrays["row_sums"]
+            sample_features = arrays["sample_features"]
+        sel = DiversitySelector.from_state_dict(state)
+        buf = cls(
+            sel.max_size,
+            sel.threshold,
+            policy=sel.policy,
+            use_diversity_test=sel.use_diversity_test,
+        )
+        buf.selector = sel
+        buf.max_bytes = index["max_bytes"]
+        buf._next_file = int(index["next_file"])
+        buf._rng.bit_generator.state = index["sampling_rng"]
+        by_key = {e["key"]: e for e in index["samples"]}
+        for row, key in enumerate(buf.keys()):
+            entry = by_key.get(key)
+            if entry is None:
+                raise ValueError(f"{index_path}: selector key {key!r} has no sample entry")
+            path = directory / "samples" / entry["file"]
+            if not path.is_file():
+                raise FileNotFoundError(f"{path}: image file of replay sample {key!r} is missing")
+            images = _decode_triplet(path.read_bytes(), path)
+            buf._samples[key] = ReplaySample(
+                key=key,
+                images=images,
+                intrinsics=np.array(entry["intrinsics"]),
+                distances_m=np.array(entry["distances_m"]),
+                feature=sample_features[row],
+                meta=entry["meta"],
+            )
+            buf._files[key] = entry["file"]
+            buf._sizes[key] = int(entry["bytes"])
+        if attach:
+            buf.directory = directory
+        return buf
+
+    def copy_to(self, directory: str | Path) -> ReplayBuffer:
+        """Save to ``directory`` and return the buffer loaded from there (to carry a buffer to
+        the next deployment without touching the original)."""
+        directory = Path(directory)
+        if directory.exists():
+            shutil.rmtree(directory)
+        self.save(directory)
+        return ReplayBuffer.load(directory)

@@ -1,0 +1,202 @@
+"""The diversity replay buffer: property tests against brute force, sampling, persistence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from covio.replay import DiversitySelector, ReplayBuffer, ReplaySample
+
+
+def unit(rng: np.random.Generator, n: int, d: int = 16) -> np.ndarray:
+    x = rng.normal(size=(n, d))
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def brute_force_stream(features: np.ndarray, max_size: int, threshold: float) -> list[list[int]]:
+    """Reference implementation: recompute everything from scratch at every step."""
+    kept: list[int] = []
+    history = []
+    for i, f in enumerate(features):
+        if kept and max(float(features[j] @ f) for j in kept) >= threshold:
+            history.append(sorted(kept))
+            continue
+        candidates = [*kept, i]
+        if len(candidates) > max_size:
+            sims = features[candidates] @ features[candidates].T
+            scores = sims.sum(1) - np.diag(sims)
+            best = scores.max()
+            # Ties go to the oldest (smallest index).
+            drop = min(c for c, s in zip(candidates, scores, strict=True) if s == best)
+            candidates.remove(drop)
+        kept = candidates
+        history.append(sorted(kept))
+    return history
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_selector_equals_brute_force(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # Clustered features so that both the threshold and eviction matter.
+    centres = unit(rng, 6, 8)
+    features = centres[rng.integers(6, size=300)] + 0.25 * rng.normal(size=(300, 8))
+    features /= np.linalg.norm(features, axis=1, keepdims=True)
+    max_size, threshold = 10, 0.95
+    selector = DiversitySelector(max_size, threshold)
+    expected = brute_force_stream(features, max_size, threshold)
+    rejected = evicted_self = 0
+    for i, f in enumerate(features):
+        added, evicted = selector.offer(f, i)
+        assert len(selector) <= max_size
+        assert sorted(selector.keys()) == expected[i], f"step {i}"
+        rejected += not added and evicted is None
+        evicted_self += not added and evicted == i
+    assert rejected > 0 and evicted_self >= 0
+    # The incrementally kept similarity matrix equals a recomputation.
+    F = selector.features()
+    np.testing.assert_allclose(selector.similarity_matrix(), F @ F.T, atol=1e-12)
+
+
+def test_add_rule_threshold_and_first_always_added() -> None:
+    selector = DiversitySelector(5, threshold=0.9)
+    a = np.array([1.0, 0.0])
+    assert selector.offer(a, "a") == (True, None)
+    near = np.array([np.cos(0.3), np.sin(0.3)])  # cos 0.3 = 0.955 >= 0.9
+    assert selector.offer(near, "near") == (False, None)
+    far = np.array([np.cos(0.6), np.sin(0.6)])  # cos 0.6 = 0.825 < 0.9
+    assert selector.offer(far, "far") == (True, None)
+    assert selector.max_similarity(near) == pytest.approx(np.cos(0.3))
+    with pytest.raises(KeyError):
+        selector.offer(np.array([0.0, 1.0]), "a")
+    with pytest.raises(ValueError):
+        selector.offer(np.zeros(2), "zero")
+
+
+def test_newcomer_most_similar_to_all_is_evicted_at_once() -> None:
+    selector = DiversitySelector(2, threshold=1.1)
+    selector.offer(np.array([1.0, 0.0]), "x")
+    selector.offer(np.array([0.0, 1.0]), "y")
+    added, evicted = selector.offer(np.array([1.0, 1.0]), "xy")  # 0.707 to both: sum 1.41
+    assert (added, evicted) == (False, "xy")
+    assert sorted(selector.keys()) == ["x", "y"]
+
+
+def test_fifo_and_reservoir_and_unlimited() -> None:
+    rng = np.random.default_rng(0)
+    feats = unit(rng, 50)
+    fifo = DiversitySelector(5, policy="fifo", use_diversity_test=False)
+    for i, f in enumerate(feats):
+        fifo.offer(f, i)
+    assert sorted(fifo.keys()) == [45, 46, 47, 48, 49]
+    reservoir = DiversitySelector(5, policy="reservoir", use_diversity_test=False, seed=3)
+    for i, f in enumerate(feats):
+        reservoir.offer(f, i)
+        assert len(reservoir) <= 5
+    assert sorted(reservoir.keys()) != [45, 46, 47, 48, 49]
+    unlimited = DiversitySelector(None, use_diversity_test=False)
+    for i, f in enumerate(feats):
+        unlimited.offer(f, i)
+    assert len(unlimited) == 50
+
+
+def test_reservoir_is_uniform() -> None:
+    counts = np.zeros(20)
+    feats = unit(np.random.default_rng(1), 20)
+    for seed in range(2000):
+        sel = DiversitySelector(4, policy="reservoir", use_diversity_test=False, seed=seed)
+        for i, f in enumerate(feats):
+            sel.offer(f, i)
+        counts[sel.keys()] += 1
+    # Each item is kept with probability 4/20 = 0.2: 400 of 2000 runs (std 18).
+    assert np.all(np.abs(counts - 400) < 80), counts
+
+
+def triplet(key: str, rng: np.random.Generator, feature: np.ndarray) -> ReplaySample:
+    return ReplaySample(
+        key=key,
+        images=rng.integers(0, 256, size=(3, 8, 12, 3), dtype=np.uint8),
+        intrinsics=np.array([[10.0, 0, 5.5], [0, 10.0, 3.5], [0, 0, 1]]),
+        distances_m=rng.uniform(0.2, 1.0, 2),
+        feature=feature.astype(np.float32),
+        meta={"sequence": "s", "frame": int(key)},
+    )
+
+
+def test_sampling_never_repeats_never_current_and_says_when_short() -> None:
+    rng = np.random.default_rng(2)
+    buffer = ReplayBuffer(max_size=10, threshold=0.99)
+    feats = unit(rng, 10)
+    for i in range(10):
+        buffer.offer(triplet(str(i), rng, feats[i]))
+    for _ in range(200):
+        draw = buffer.sample(2, exclude="3")
+        keys = [s.key for s in draw.samples]
+        assert len(keys) == 2 and len(set(keys)) == 2 and "3" not in keys and not draw.short
+    small = ReplayBuffer(max_size=10)
+    small.offer(triplet("0", rng, feats[0]))
+    small.offer(triplet("1", rng, feats[1]))
+    draw = small.sample(2, exclude="1")
+    assert [s.key for s in draw.samples] == ["0"] and draw.short
+    assert small.sample(2, exclude=None).short is False
+
+
+def test_persistence_round_trip_is_exact(tmp_path) -> None:
+    rng = np.random.default_rng(4)
+    feats = unit(rng, 40)
+    buffer = ReplayBuffer(max_size=6, threshold=0.9, directory=tmp_path / "buf")
+    for i in range(25):
+        buffer.offer(triplet(str(i), rng, feats[i]))
+    files = sorted(p.name for p in (tmp_path / "buf" / "samples").iterdir())
+    assert len(files) == len(buffer)  # evicted samples' files are gone
+    loaded = ReplayBuffer.load(tmp_path / "buf")
+    assert loaded.keys() == buffer.keys()
+    for a, b in zip(buffer.samples(), loaded.samples(), strict=True):
+        np.testing.assert_array_equal(a.images, b.images)
+        np.testing.assert_array_equal(a.feature, b.feature)
+        np.testing.assert_array_equal(a.intrinsics, b.intrinsics)
+        np.testing.assert_array_equal(a.distances_m, b.distances_m)
+        assert a.meta == b.meta
+    np.testing.assert_array_equal(
+        loaded.selector.similarity_matrix(), buffer.selector.similarity_matrix()
+    )
+    # Both continue identically: same decisions and the same draws.
+    for i in range(25, 40):
+        s = triplet(str(i), np.random.default_rng(i), feats[i])
+        assert buffer.offer(s) == loaded.offer(s)
+        assert [x.key for x in buffer.sample(2).samples] == [
+            x.key for x in loaded.sample(2).samples
+        ]
+    again = ReplayBuffer.load(tmp_path / "buf")
+    assert again.keys() == loaded.keys()
+
+
+def test_storage_budget_is_respected() -> None:
+    rng = np.random.default_rng(5)
+    feats = unit(rng, 30)
+    one = len(
+        __import__("covio.replay", fromlist=["_encode_triplet"])._encode_triplet(
+            triplet("0", rng, feats[0]).images
+        )
+    )
+    buffer = ReplayBuffer(max_size=None, threshold=1.1, max_bytes=int(one * 4.5))
+    for i in range(30):
+        buffer.offer(triplet(str(i), rng, feats[i]))
+        assert buffer.stored_bytes <= one * 4.5 + 64
+    assert 3 <= len(buffer) <= 5
+
+
+def test_copy_to_carries_the_buffer(tmp_path) -> None:
+    rng = np.random.default_rng(6)
+    feats = unit(rng, 5)
+    buffer = ReplayBuffer(max_size=5, directory=tmp_path / "a")
+    for i in range(5):
+        buffer.offer(triplet(str(i), rng, feats[i]))
+    carried = buffer.copy_to(tmp_path / "b")
+    assert carried.keys() == buffer.keys() and carried.directory == tmp_path / "b"
+
+
+def test_bad_sample_images_are_rejected() -> None:
+    buffer = ReplayBuffer()
+    bad = ReplaySample("x", np.zeros((2, 8, 8, 3), np.uint8), np.eye(3), np.ones(2), np.ones(4))
+    with pytest.raises(ValueError, match="images must be"):
+        buffer.offer(bad)
