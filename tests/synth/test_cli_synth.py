@@ -1,0 +1,47 @@
+"""`covio synth` end to end: list, render to the KITTI layout, read back, bad arguments."""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import pytest
+
+from covio.cli import synth as synth_cli
+from covio.data import KittiSequence
+from covio.synth import SyntheticSequence
+
+
+def run(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser()
+    synth_cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["synth", *argv])
+    return args.func(args)
+
+
+def test_list_names_every_domain(capsys) -> None:
+    assert run(["--list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("sunny_city", "night_city", "forest_road", "snowy_road", "desert_road"):
+        assert name in out
+
+
+def test_render_and_read_back(tmp_path, capsys) -> None:
+    argv = ["--domain", "snowy_road", "--frames", "6", "--height", "32", "--width", "96"]
+    argv += ["--seed", "2", "--out", str(tmp_path), "--sequence-id", "07", "--no-progress"]
+    assert run(argv) == 0
+    assert "wrote 6 frames" in capsys.readouterr().out
+    back = KittiSequence(tmp_path, "07")
+    direct = SyntheticSequence("snowy_road", 6, 32, 96, seed=2)
+    assert back.domain == "snowy_road" and len(back) == 6
+    np.testing.assert_array_equal(back[5].image, direct[5].image)
+    np.testing.assert_allclose(back[5].pose, direct[5].pose, atol=1e-8)
+    header = (tmp_path / "sequences" / "07" / "imu.csv").read_text().splitlines()[0]
+    assert header.startswith("timestamp_s,speed_mps,gyro_x_radps")
+
+
+def test_unknown_domain_and_missing_out(tmp_path) -> None:
+    with pytest.raises(SystemExit, match="unknown domain"):
+        run(["--domain", "moon", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="--out is required"):
+        run(["--domain", "sunny_city"])
