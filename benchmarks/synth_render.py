@@ -38,7 +38,9 @@ def main() -> None:
     fps: dict[str, dict[str, float]] = {}
     for height, width in ((96, 320), (192, 640)):
         key = f"{width}x{height}"
-        fps[key] = {d: round(frames_per_second(d, height, width, args.frames), 2) for d in list_domains()}
+        fps[key] = {
+            d: round(frames_per_second(d, height, width, args.frames), 2) for d in list_domains()
+        }
     results["fps"] = fps
     start = time.perf_counter()
     seq = SyntheticSequence("sunny_city", 300, 96, 320, seed=0, cache_size=0)

@@ -45,9 +45,7 @@ def test_imu_speed_integrates_to_the_ground_truth_path_length() -> None:
         Frame(np.zeros((16, 48, 3), np.uint8), t, seq.intrinsics, imu)
         for t, imu in zip(seq.timestamps_s, seq._imu, strict=True)
     ]
-    imu_steps = np.array(
-        [imu_distance_m(a, b) for a, b in itertools.pairwise(frames)]
-    )
+    imu_steps = np.array([imu_distance_m(a, b) for a, b in itertools.pairwise(frames)])
     noise = seq.config.noise
     # Per step, the error is the integrated white noise: about std * dt / sqrt(samples per step).
     samples_per_step = noise.imu_rate_hz / seq.config.camera.rate_hz
