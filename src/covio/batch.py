@@ -1,0 +1,233 @@
+"""The typed batch of frame triplets that networks and losses consume.
+
+A triplet is three frames in temporal order, ``previous`` (t−2), ``centre`` (t−1) and ``next``
+(t), after the minimum-distance gate; the centre is the target view that the two others are
+warped into. Images are float RGB in ``[0, 1]`` at network resolution.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from covio.data.frame import DataError, Frame
+from covio.data.gating import imu_distance_m
+from covio.data.resize import resize_frame
+
+__all__ = ["TripletBatch", "flip_horizontally", "image_to_tensor", "jitter_colours"]
+
+PREVIOUS, CENTRE, NEXT = 0, 1, 2
+
+
+def image_to_tensor(image: np.ndarray) -> Tensor:
+    """``(H, W, 3)`` uint8 RGB → ``(3, H, W)`` float32 in ``[0, 1]``."""
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"image: expected uint8 (H, W, 3), got {image.dtype} {image.shape}")
+    return torch.from_numpy(np.array(image)).permute(2, 0, 1).float().div_(255.0)
+
+
+@dataclass
+class TripletBatch:
+    """A batch of ``B`` triplets.
+
+    Attributes:
+        images: ``(B, 3, 3, H, W)`` float RGB in ``[0, 1]``; axis 1 is the frame
+            (0 previous t−2, 1 centre t−1 = target, 2 next t). The losses compare these.
+        intrinsics: ``(B, 3, 3)`` pixels, for ``H × W``.
+        distances_m: ``(B, 2)`` IMU distances driven, metres: ``[previous→centre, centre→next]``.
+        augmented: optional ``(B, 3, 3, H, W)`` colour-jittered (and otherwise like ``images``)
+            copies that the networks see; ``None`` means the networks see ``images``.
+        mask: optional ``(B, 1, H, W)`` bool for the centre frame, ``True`` where a pixel may be
+            used for learning (``False`` e.g. on dynamic objects).
+        depth_m: optional ``(B, 1, H, W)`` ground-truth depth of the centre frame, metres,
+            ``0`` where unknown (evaluation only).
+        poses: optional ``(B, 3, 4, 4)`` ground-truth ``T_world_cam`` of the three frames.
+    """
+
+    images: Tensor
+    intrinsics: Tensor
+    distances_m: Tensor
+    augmented: Tensor | None = None
+    mask: Tensor | None = None
+    depth_m: Tensor | None = None
+    poses: Tensor | None = None
+
+    def __post_init__(self) -> None:
+        im = self.images
+        if im.ndim != 5 or im.shape[1:3] != (3, 3):
+            raise ValueError(f"images: expected (B, 3, 3, H, W), got {tuple(im.shape)}")
+        b, h, w = im.shape[0], im.shape[3], im.shape[4]
+        expected = {
+            "intrinsics": (b, 3, 3),
+            "distances_m": (b, 2),
+            "augmented": tuple(im.shape),
+            "mask": (b, 1, h, w),
+            "depth_m": (b, 1, h, w),
+            "poses": (b, 3, 4, 4),
+        }
+        for name, shape in expected.items():
+            value = getattr(self, name)
+            if value is not None and tuple(value.shape) != shape:
+                raise ValueError(f"{name}: expected shape {shape}, got {tuple(value.shape)}")
+        if self.mask is not None and self.mask.dtype != torch.bool:
+            raise ValueError(f"mask: expected dtype bool, got {self.mask.dtype}")
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.images.shape[0])
+
+    @property
+    def height(self) -> int:
+        return int(self.images.shape[3])
+
+    @property
+    def width(self) -> int:
+        return int(self.images.shape[4])
+
+    @property
+    def target(self) -> Tensor:
+        """``(B, 3, H, W)`` the centre images (un-augmented)."""
+        return self.images[:, CENTRE]
+
+    @property
+    def network_images(self) -> Tensor:
+        """``(B, 3, 3, H, W)`` what the networks see: ``augmented`` if set, else ``images``."""
+        return self.images if self.augmented is None else self.augmented
+
+    def to(self, device: torch.device | str) -> TripletBatch:
+        """A copy with every tensor on ``device``."""
+        return dataclasses.replace(
+            self,
+            **{
+                f.name: getattr(self, f.name).to(device)
+                for f in dataclasses.fields(self)
+                if getattr(self, f.name) is not None
+            },
+        )
+
+    @staticmethod
+    def collate(items: Sequence[TripletBatch]) -> TripletBatch:
+        """Concatenate batches along B (optional fields must be present in all or none)."""
+        if not items:
+            raise ValueError("collate: no batches given")
+        fields: dict[str, Tensor | None] = {}
+        for f in dataclasses.fields(TripletBatch):
+            values = [getattr(item, f.name) for item in items]
+            present = [v is not None for v in values]
+            if any(present) and not all(present):
+                raise ValueError(f"collate: field {f.name!r} is set in some batches only")
+            fields[f.name] = torch.cat(values, 0) if all(present) else None
+        return TripletBatch(**fields)  # type: ignore[arg-type]
+
+    @staticmethod
+    def from_frames(
+        previous: Frame,
+        centre: Frame,
+        next_frame: Frame,
+        *,
+        height: int,
+        width: int,
+        distances_m: tuple[float, float] | None = None,
+    ) -> TripletBatch:
+        """A batch of one triplet from three covio frames, resized to ``height × width``.
+
+        ``distances_m`` defaults to the IMU distances between the given frames
+        (:func:`~covio.data.gating.imu_distance_m`), right only for consecutive frames; pass
+        the gate's carried-over distances when frames were skipped in between. Ground-truth
+        depth and poses are included when all three frames have them; the mask is the centre's.
+        """
+        frames = [resize_frame(f, height, width) for f in (previous, centre, next_frame)]
+        if distances_m is None:
+            distances_m = (imu_distance_m(previous, centre), imu_distance_m(centre, next_frame))
+        if len(distances_m) != 2 or not all(np.isfinite(d) and d >= 0 for d in distances_m):
+            raise DataError(
+                f"expected two finite distances >= 0, got {distances_m}", field="distances_m"
+            )
+        images = torch.stack([image_to_tensor(f.image) for f in frames], 0)[None]
+        # All three frames share the camera; the centre's intrinsics define the target view.
+        intrinsics = torch.from_numpy(frames[CENTRE].intrinsics).float()[None]
+        mask = depth = poses = None
+        if frames[CENTRE].mask is not None:
+            mask = torch.from_numpy(frames[CENTRE].mask)[None, None]
+        if frames[CENTRE].depth is not None:
+            depth = torch.from_numpy(np.ascontiguousarray(frames[CENTRE].depth)).float()[None, None]
+        if all(f.pose is not None for f in frames):
+            stacked = np.stack([np.asarray(f.pose) for f in frames])
+            poses = torch.from_numpy(stacked).float()[None]
+        return TripletBatch(
+            images=images,
+            intrinsics=intrinsics,
+            distances_m=torch.tensor([distances_m], dtype=torch.float32),
+            mask=mask,
+            depth_m=depth,
+            poses=poses,
+        )
+
+
+def jitter_colours(
+    images: Tensor,
+    generator: torch.Generator,
+    *,
+    brightness: float = 0.2,
+    contrast: float = 0.2,
+    saturation: float = 0.2,
+    hue: float = 0.1,
+    probability: float = 1.0,
+) -> Tensor:
+    """Colour jitter, one draw per sample shared by its frames.
+
+    Brightness, contrast and saturation factors from ``U(1 − x, 1 + x)``, hue shift from
+    ``U(−hue, hue)``, applied in a random order; a sample is jittered with ``probability``
+    (else left unchanged). All randomness comes from ``generator`` (on the CPU).
+
+    Args:
+        images: ``(B, F, 3, H, W)`` in ``[0, 1]`` (F frames per sample).
+
+    Returns:
+        ``(B, F, 3, H, W)`` jittered copies, clamped to ``[0, 1]``.
+    """
+    from torchvision.transforms.v2 import functional as TF
+
+    if images.ndim != 5 or images.shape[2] != 3:
+        raise ValueError(f"images: expected (B, F, 3, H, W), got {tuple(images.shape)}")
+    out = []
+    for sample in images:
+        u = torch.rand(5, generator=generator)
+        order = torch.randperm(4, generator=generator).tolist()
+        if u[4].item() >= probability:
+            out.append(sample.clone())
+            continue
+        x = sample
+        for op in order:
+            if op == 0:
+                x = TF.adjust_brightness(x, 1 - brightness + 2 * brightness * u[0].item())
+            elif op == 1:
+                x = TF.adjust_contrast(x, 1 - contrast + 2 * contrast * u[1].item())
+            elif op == 2:
+                x = TF.adjust_saturation(x, 1 - saturation + 2 * saturation * u[2].item())
+            else:
+                x = TF.adjust_hue(x, -hue + 2 * hue * u[3].item())
+        out.append(x.clamp(0, 1))
+    return torch.stack(out, 0)
+
+
+def flip_horizontally(batch: TripletBatch) -> TripletBatch:
+    """Mirror every image (and mask, depth) left-right and adjust ``cx``; drops ``poses``
+    (a mirrored world has no rigid ground truth in the original frame)."""
+    K = batch.intrinsics.clone()
+    K[:, 0, 2] = (batch.width - 1) - K[:, 0, 2]
+    flip = lambda t: None if t is None else t.flip(-1)  # noqa: E731
+    return TripletBatch(
+        images=batch.images.flip(-1),
+        intrinsics=K,
+        distances_m=batch.distances_m,
+        augmented=flip(batch.augmented),
+        mask=flip(batch.mask),
+        depth_m=flip(batch.depth_m),
+        poses=None,
+    )

@@ -1,0 +1,66 @@
+"""``covio checkpoint convert|info``: convert between covio, CL-SLAM and Monodepth2 weights."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from covio.models.checkpoint import (
+    FORMATS,
+    CheckpointError,
+    detect_format,
+    load_checkpoint,
+    parameter_counts,
+    save_as,
+)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "checkpoint",
+        help="convert or describe network checkpoints (covio, CL-SLAM, Monodepth2)",
+        description="Convert or describe checkpoints; the source format is detected.",
+    )
+    sub = parser.add_subparsers(dest="checkpoint_command", metavar="ACTION", required=True)
+    convert = sub.add_parser("convert", help="convert SRC to another format at OUT")
+    convert.add_argument("src", type=Path, help="checkpoint directory (any supported format)")
+    convert.add_argument("out", type=Path, help="output directory")
+    convert.add_argument("--to", choices=FORMATS, required=True, help="output format")
+    convert.add_argument("--half", action="store_true", help="covio format: store float16")
+    convert.set_defaults(func=run_convert)
+    info = sub.add_parser("info", help="format, backbone, resolution and parameter counts")
+    info.add_argument("path", type=Path)
+    info.set_defaults(func=run_info)
+
+
+def run_convert(args: argparse.Namespace) -> int:
+    try:
+        nets = load_checkpoint(args.src)
+        kwargs = {"half": True} if args.half and args.to == "covio" else {}
+        save_as(nets, args.out, args.to, **kwargs)
+    except CheckpointError as exc:
+        print(f"covio checkpoint convert: error: {exc}", file=sys.stderr)
+        return 1
+    print(f"{args.src} ({detect_format(args.src)}) -> {args.out} ({args.to})")
+    return 0
+
+
+def run_info(args: argparse.Namespace) -> int:
+    try:
+        fmt = detect_format(args.path)
+        nets = load_checkpoint(args.path)
+    except CheckpointError as exc:
+        print(f"covio checkpoint info: error: {exc}", file=sys.stderr)
+        return 1
+    cfg = nets.config
+    counts = parameter_counts(nets)
+    print(f"format:      {fmt}")
+    print(f"backbone:    depth {cfg.backbone}, pose {cfg.pose_backbone_name}")
+    print(f"resolution:  {cfg.width}x{cfg.height}")
+    print(f"scales:      {list(cfg.scales)}")
+    print(f"depth range: {cfg.min_depth_m} m .. {cfg.max_depth_m or 'open'}")
+    for part, n in counts.items():
+        print(f"{part + ':':<14}{n:>12,d} parameters")
+    print(f"{'total:':<14}{sum(counts.values()):>12,d} parameters")
+    return 0

@@ -1,0 +1,89 @@
+"""``covio pretrain``: source-domain pretraining (also under ``torchrun --nproc_per_node N``)."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+from covio.losses import LossConfig
+from covio.pretrain import PretrainConfig, pretrain
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    d = PretrainConfig()
+    parser = subparsers.add_parser(
+        "pretrain",
+        help="pretrain DepthNet and PoseNet on synthetic source domains",
+        description=(
+            "Self-supervised pretraining (Adam, StepLR, colour jitter, optional flips) on "
+            "synthetic source sequences. Writes RUN/config.json, log.csv, checkpoints/epoch_NNN "
+            "(covio checkpoints) and training_state.pt; --resume continues exactly. Runs "
+            "unchanged under torchrun --nproc_per_node N (DDP; gloo on CPU, nccl on GPU)."
+        ),
+    )
+    parser.add_argument("--out", type=Path, required=True, metavar="RUN", help="run directory")
+    parser.add_argument("--domains", nargs="+", default=list(d.domains))
+    parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
+    parser.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=list(d.seeds),
+        help="one synthetic sequence per domain and seed",
+    )
+    parser.add_argument("--height", type=int, default=d.height)
+    parser.add_argument("--width", type=int, default=d.width)
+    parser.add_argument("--backbone", default=d.backbone)
+    parser.add_argument("--epochs", type=int, default=d.epochs)
+    parser.add_argument("--batch-size", type=int, default=d.batch_size, help="per process")
+    parser.add_argument("--lr", type=float, default=d.learning_rate)
+    parser.add_argument("--lr-step", type=int, default=d.lr_step_epochs, help="epochs per ×0.1")
+    parser.add_argument("--max-steps-per-epoch", type=int, default=None)
+    parser.add_argument(
+        "--flip",
+        type=float,
+        default=d.flip_probability,
+        metavar="P",
+        help="probability of a horizontal flip",
+    )
+    parser.add_argument(
+        "--jitter",
+        type=float,
+        default=d.jitter_probability,
+        metavar="P",
+        help="probability of colour jitter",
+    )
+    parser.add_argument("--imagenet-weights", default=None, help="local torchvision weights")
+    parser.add_argument("--seed", type=int, default=d.seed)
+    parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
+    parser.add_argument("--no-progress", action="store_true")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    config = PretrainConfig(
+        domains=tuple(args.domains),
+        frames=args.frames,
+        seeds=tuple(args.seeds),
+        height=args.height,
+        width=args.width,
+        backbone=args.backbone,
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        learning_rate=args.lr,
+        lr_step_epochs=args.lr_step,
+        max_steps_per_epoch=args.max_steps_per_epoch,
+        flip_probability=args.flip,
+        jitter_probability=args.jitter,
+        imagenet_weights=args.imagenet_weights,
+        seed=args.seed,
+        loss=LossConfig(),
+    )
+    if args.resume and (args.out / "config.json").exists():
+        stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
+        config = dataclasses.replace(stored, epochs=args.epochs) if stored != config else config
+    pretrain(config, args.out, resume=args.resume, progress=not args.no_progress)
+    print(f"pretrained: {args.out / 'checkpoints'}")
+    return 0

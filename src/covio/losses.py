@@ -1,0 +1,416 @@
+"""Self-supervised losses of CoVIO: photometric reprojection, edge-aware smoothness, velocity.
+
+Total loss per sample ``i``::
+
+    L_i = mean_s( L_pr,s,i + γ / 2^s · L_sm,s,i ) + λ · L_vel,i        (γ = 0.001, λ = 0.05)
+
+and the batch loss is ``Σ_i w_i L_i`` with per-sample weights ``w`` (default ``1/B``).
+
+* ``L_pr``: per pixel, the minimum over the two warped source frames of
+  ``0.85 · clamp((1 − SSIM)/2, 0, 1) + 0.15 · L1``; with auto-masking the two identity
+  (unwarped) losses, plus tiny noise to break ties, join the minimum. Each scale's disparity is
+  upsampled (bilinear) to the input size and the warp is done there.
+* ``L_sm``: edge-aware smoothness of the mean-normalised disparity at scale ``s`` against the
+  target image at that scale, a per-image mean (see :func:`smoothness_loss` for the reference's
+  broken variant, kept behind a switch).
+* ``L_vel = mean_pairs | ‖t_pred‖ − d |`` with ``d`` the IMU distance of each pair.
+
+What does not depend on the networks (identity losses with their noise, the target pyramid, the
+back-projection rays) is gathered by :func:`prepare_loss_context`, so a learner that runs several
+update cycles on one batch computes it once and passes it to :func:`self_supervised_loss`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from covio.batch import CENTRE, NEXT, PREVIOUS, TripletBatch
+from covio.geometry import pixel_grid, pose_vector_to_matrix, safe_grid
+from covio.models.depth import disp_to_depth
+
+__all__ = [
+    "LossConfig",
+    "LossContext",
+    "LossTerms",
+    "identity_losses",
+    "prepare_loss_context",
+    "reprojection_loss",
+    "self_supervised_loss",
+    "smoothness_loss",
+    "ssim_dissimilarity",
+    "velocity_loss",
+    "warp_sources",
+]
+
+SSIM_C1 = 0.01**2
+MIN_DISPARITY = 1e-7  # depth at most min_depth · 1e7 in the warp
+SSIM_C2 = 0.03**2
+
+SmoothnessMode = Literal["per_image", "reference"]
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights and settings (defaults: the paper's).
+
+    Attributes:
+        scales: disparity scales used (must match the decoder's outputs, in the same order).
+        smoothness_weight: γ.
+        velocity_weight: λ (0 disables the velocity term).
+        min_depth_m, max_depth_m: depth range for the disparity → depth conversion.
+        automask: include the identity losses in the per-pixel minimum.
+        tie_noise_std: std of the noise added to the identity losses.
+        ssim_weight: α of ``α·SSIM + (1 − α)·L1``.
+        smoothness_mode: ``"per_image"`` (intended) or ``"reference"`` (reproduces the reference
+            implementation's flattened-tensor indexing, for comparisons only).
+    """
+
+    scales: tuple[int, ...] = (0, 1, 2, 3)
+    smoothness_weight: float = 1e-3
+    velocity_weight: float = 0.05
+    min_depth_m: float = 0.1
+    max_depth_m: float | None = None
+    automask: bool = True
+    tie_noise_std: float = 1e-5
+    ssim_weight: float = 0.85
+    smoothness_mode: SmoothnessMode = "per_image"
+
+
+def _check(name: str, tensor: Tensor, shape: str, ok: bool) -> None:
+    if not ok:
+        raise ValueError(f"{name}: expected shape {shape}, got {tuple(tensor.shape)}")
+
+
+def ssim_dissimilarity(x: Tensor, y: Tensor) -> Tensor:
+    """``clamp((1 − SSIM(x, y)) / 2, 0, 1)`` per pixel and channel.
+
+    SSIM on a 3×3 box window (average pooling, stride 1) of the reflection-padded images, with
+    ``C1 = 0.01²``, ``C2 = 0.03²`` (images in ``[0, 1]``). Not kornia's SSIM, which uses a
+    Gaussian window.
+
+    Args:
+        x, y: ``(N, C, H, W)``.
+
+    Returns:
+        ``(N, C, H, W)`` in ``[0, 1]``.
+    """
+    _check("x", x, "(N, C, H, W)", x.ndim == 4)
+    _check("y", y, str(tuple(x.shape)), y.shape == x.shape)
+    c = x.shape[1]
+    stacked = torch.cat([x, y, x * x, y * y, x * y], 1)
+    pooled = F.avg_pool2d(F.pad(stacked, (1, 1, 1, 1), mode="reflect"), 3, 1)
+    mu_x, mu_y, xx, yy, xy = pooled.split(c, 1)
+    mu_xy = mu_x * mu_y
+    mu_x2, mu_y2 = mu_x * mu_x, mu_y * mu_y
+    numerator = (2 * mu_xy + SSIM_C1) * (2 * (xy - mu_xy) + SSIM_C2)
+    denominator = (mu_x2 + mu_y2 + SSIM_C1) * ((xx - mu_x2) + (yy - mu_y2) + SSIM_C2)
+    return torch.clamp((1 - numerator / denominator) / 2, 0, 1)
+
+
+def reprojection_loss(pred: Tensor, target: Tensor, ssim_weight: float = 0.85) -> Tensor:
+    """Photometric error ``α·SSIM-dissimilarity + (1 − α)·L1``, channel-averaged.
+
+    Args:
+        pred, target: ``(N, C, H, W)`` images in ``[0, 1]``.
+
+    Returns:
+        ``(N, 1, H, W)``.
+    """
+    l1 = (target - pred).abs().mean(1, keepdim=True)
+    ssim = ssim_dissimilarity(pred, target).mean(1, keepdim=True)
+    return ssim_weight * ssim + (1 - ssim_weight) * l1
+
+
+def _pairwise_reprojection(sources: Tensor, target: Tensor, ssim_weight: float) -> Tensor:
+    """``sources (B, S, C, H, W)``, ``target (B, C, H, W)`` → ``(B, S, H, W)``."""
+    b, s = sources.shape[:2]
+    flat_target = target[:, None].expand_as(sources).reshape(b * s, *target.shape[1:])
+    loss = reprojection_loss(sources.reshape(b * s, *sources.shape[2:]), flat_target, ssim_weight)
+    return loss.reshape(b, s, *target.shape[2:])
+
+
+def identity_losses(
+    batch: TripletBatch,
+    noise_std: float = 1e-5,
+    generator: torch.Generator | None = None,
+    ssim_weight: float = 0.85,
+) -> Tensor:
+    """Reprojection losses of the unwarped previous and next frames against the centre.
+
+    Returns ``(B, 2, H, W)`` (source order previous, next), plus ``N(0, noise_std²)`` noise that
+    breaks ties in the auto-mask minimum (drawn from ``generator`` when given).
+    """
+    sources = batch.images[:, [PREVIOUS, NEXT]]
+    loss = _pairwise_reprojection(sources, batch.target, ssim_weight)
+    if noise_std > 0:
+        noise = torch.randn(loss.shape, generator=generator, dtype=loss.dtype, device="cpu")
+        loss = loss + noise.to(loss.device) * noise_std
+    return loss
+
+
+@dataclass
+class LossContext:
+    """Everything the loss needs that does not depend on the networks (one per batch).
+
+    Attributes:
+        identity: ``(B, 2, H, W)`` identity losses with tie noise, or ``None`` (no auto-mask).
+        rays: ``(B, 3, H·W)`` ``K⁻¹ (u, v, 1)ᵀ`` of every target pixel.
+        targets: per scale, the target image ``(B, 3, H/2^s, W/2^s)`` (area-downsampled).
+        masks: per scale, ``(B, 1, H/2^s, W/2^s)`` bool (nearest-downsampled) or ``None``.
+    """
+
+    identity: Tensor | None
+    rays: Tensor
+    targets: list[Tensor]
+    masks: list[Tensor] | None
+
+
+def prepare_loss_context(
+    batch: TripletBatch, config: LossConfig, generator: torch.Generator | None = None
+) -> LossContext:
+    """The network-independent parts of the loss for ``batch`` (see :class:`LossContext`)."""
+    h, w = batch.height, batch.width
+    with torch.no_grad():
+        identity = (
+            identity_losses(batch, config.tie_noise_std, generator, config.ssim_weight)
+            if config.automask
+            else None
+        )
+    grid = pixel_grid(h, w, dtype=batch.images.dtype, device=batch.images.device)
+    rays = torch.linalg.inv(batch.intrinsics) @ grid
+    targets, masks = [], []
+    for s in config.scales:
+        size = (h // 2**s, w // 2**s)
+        target = batch.target
+        targets.append(target if s == 0 else F.interpolate(target, size=size, mode="area"))
+        if batch.mask is not None:
+            m = batch.mask.float()
+            masks.append((m if s == 0 else F.interpolate(m, size=size, mode="nearest")) > 0.5)
+    return LossContext(identity, rays, targets, masks if batch.mask is not None else None)
+
+
+def warp_sources(
+    sources: Tensor, depth: Tensor, transforms: Tensor, intrinsics: Tensor, rays: Tensor
+) -> Tensor:
+    """Warp ``S`` source images into the target view in one sampling call.
+
+    Args:
+        sources: ``(B, S, C, H, W)``.
+        depth: ``(B, 1, H, W)`` target depth, metres.
+        transforms: ``(B, S, 4, 4)`` ``T_source_target``.
+        intrinsics: ``(B, 3, 3)``.
+        rays: ``(B, 3, H·W)`` ``K⁻¹`` times the pixel grid (see :class:`LossContext`).
+
+    Returns:
+        ``(B, S, C, H, W)`` (border padding), equal to :func:`covio.geometry.warp` per source.
+    """
+    b, s, c, h, w = sources.shape
+    points = rays * depth.reshape(b, 1, h * w)  # (B, 3, HW)
+    projection = intrinsics[:, None] @ transforms[:, :, :3, :]  # (B, S, 3, 4)
+    cam = projection[..., :3] @ points[:, None] + projection[..., 3:]  # (B, S, 3, HW)
+    uv = cam[:, :, :2] / (cam[:, :, 2:3] + 1e-7)
+    scale = torch.tensor(
+        [2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=uv.dtype, device=uv.device
+    ).view(1, 1, 2, 1)
+    grid = safe_grid(uv * scale - 1.0).reshape(b * s, 2, h, w).permute(0, 2, 3, 1)
+    warped = F.grid_sample(
+        sources.reshape(b * s, c, h, w),
+        grid,
+        mode="bilinear",
+        padding_mode="border",
+        align_corners=True,
+    )
+    return warped.reshape(b, s, c, h, w)
+
+
+def _masked_image_mean(values: Tensor, mask: Tensor | None) -> Tensor:
+    """``values (B, ...)`` → ``(B,)`` mean over the positions where ``mask`` is True."""
+    flat = values.reshape(values.shape[0], -1)
+    if mask is None:
+        return flat.mean(1)
+    m = mask.reshape(mask.shape[0], -1).to(flat.dtype)
+    return (flat * m).sum(1) / m.sum(1).clamp_min(1.0)
+
+
+def smoothness_loss(
+    disp: Tensor, image: Tensor, mask: Tensor | None = None, mode: SmoothnessMode = "per_image"
+) -> Tensor:
+    """Edge-aware smoothness of the mean-normalised disparity, per image.
+
+    ``|∂x d̂| · exp(−mean_c |∂x I|)`` averaged over the image, plus the same along y, with
+    ``d̂ = d / (mean(d) + 1e-7)`` normalised per image. Gradients are forward differences; with a
+    mask, a difference counts where the mask holds at its first (left or upper) pixel.
+
+    ``mode="reference"`` reproduces the reference implementation: it flattens the masked
+    gradients of the whole batch and then takes, for sample ``i``, the single element ``i`` of
+    that flat tensor (for ``i < W − 1`` the i-th pixel of sample 0's first row) instead of a
+    per-image mean, so the term carries almost no signal. Kept for comparisons only.
+
+    Args:
+        disp: ``(B, 1, h, w)`` disparity.
+        image: ``(B, 3, h, w)`` the target image at the same scale.
+        mask: optional ``(B, 1, h, w)`` bool, True where usable.
+
+    Returns:
+        ``(B,)``.
+    """
+    _check("disp", disp, "(B, 1, h, w)", disp.ndim == 4 and disp.shape[1] == 1)
+    _check("image", image, "(B, C, h, w)", image.ndim == 4 and image.shape[2:] == disp.shape[2:])
+    norm = disp / (disp.mean((2, 3), keepdim=True) + 1e-7)
+    gx = (norm[..., :, :-1] - norm[..., :, 1:]).abs()
+    gy = (norm[..., :-1, :] - norm[..., 1:, :]).abs()
+    gx = gx * torch.exp(-(image[..., :, :-1] - image[..., :, 1:]).abs().mean(1, keepdim=True))
+    gy = gy * torch.exp(-(image[..., :-1, :] - image[..., 1:, :]).abs().mean(1, keepdim=True))
+    mx = None if mask is None else mask[..., :, :-1]
+    my = None if mask is None else mask[..., :-1, :]
+    if mode == "per_image":
+        return _masked_image_mean(gx, mx) + _masked_image_mean(gy, my)
+    if mode == "reference":
+        flat_x = gx.reshape(-1) if mx is None else torch.masked_select(gx, mx)
+        flat_y = gy.reshape(-1) if my is None else torch.masked_select(gy, my)
+        index = torch.arange(disp.shape[0], device=disp.device)
+        return flat_x[index] + flat_y[index]
+    raise ValueError(f"mode: expected 'per_image' or 'reference', got {mode!r}")
+
+
+def velocity_loss(translations: Tensor, distances_m: Tensor) -> Tensor:
+    """``| ‖t_pred‖ − d |`` averaged over the pairs.
+
+    Args:
+        translations: ``(B, P, 3)`` predicted translations (metres) of the ``P`` pairs.
+        distances_m: ``(B, P)`` IMU distances of the same pairs.
+
+    Returns:
+        ``(B,)``.
+    """
+    _check("translations", translations, "(B, P, 3)", translations.ndim == 3)
+    _check("distances_m", distances_m, "(B, P)", distances_m.shape == translations.shape[:2])
+    return (translations.norm(dim=-1) - distances_m.abs()).abs().mean(1)
+
+
+@dataclass
+class LossTerms:
+    """The loss of a batch and its parts.
+
+    Attributes:
+        total: scalar, ``Σ_i w_i L_i`` (what is back-propagated).
+        per_sample: ``(B,)`` ``L_i``.
+        photometric: ``(B,)`` photometric loss averaged over scales.
+        smoothness: ``(B,)`` smoothness averaged over scales, before its weight γ/2^s.
+        velocity: ``(B,)`` velocity loss before its weight λ.
+        per_scale_photometric: per scale, ``(B,)``.
+    """
+
+    total: Tensor
+    per_sample: Tensor
+    photometric: Tensor
+    smoothness: Tensor
+    velocity: Tensor
+    per_scale_photometric: list[Tensor]
+
+
+def self_supervised_loss(
+    batch: TripletBatch,
+    disparities: list[Tensor],
+    axis_angle: Tensor,
+    translation: Tensor,
+    config: LossConfig = LossConfig(),
+    *,
+    context: LossContext | None = None,
+    sample_weights: Tensor | None = None,
+    generator: torch.Generator | None = None,
+) -> LossTerms:
+    """The full CoVIO loss of a triplet batch from the networks' outputs.
+
+    Args:
+        batch: the triplets (losses use ``batch.images``, never the augmented copies).
+        disparities: the depth decoder's outputs for the centre frames, one
+            ``(B, 1, H/2^s, W/2^s)`` per scale of ``config.scales``.
+        axis_angle, translation: ``(B, 2, 3)`` PoseNet outputs for the pairs
+            ``(previous, centre)`` and ``(centre, next)``, each fed in temporal order, so pair
+            ``p`` parameterises ``T_later_earlier``.
+        config: weights and settings.
+        context: the output of :func:`prepare_loss_context` for this batch; computed here when
+            omitted (pass it to reuse identity losses across update cycles).
+        sample_weights: optional ``(B,)`` weights of the per-sample losses (default ``1/B``).
+        generator: random source of the tie noise when ``context`` is computed here.
+
+    Returns:
+        :class:`LossTerms`.
+    """
+    b, h, w = batch.batch_size, batch.height, batch.width
+    if len(disparities) != len(config.scales):
+        raise ValueError(
+            f"disparities: expected {len(config.scales)} scales {config.scales}, "
+            f"got {len(disparities)}"
+        )
+    for s, disp in zip(config.scales, disparities, strict=True):
+        want = (b, 1, h // 2**s, w // 2**s)
+        if tuple(disp.shape) != want:
+            raise ValueError(f"disparities[scale {s}]: expected {want}, got {tuple(disp.shape)}")
+    for name, value in (("axis_angle", axis_angle), ("translation", translation)):
+        _check(name, value, f"({b}, 2, 3)", tuple(value.shape) == (b, 2, 3))
+    if sample_weights is None:
+        sample_weights = torch.full(
+            (b,), 1.0 / b, dtype=batch.images.dtype, device=batch.images.device
+        )
+    _check("sample_weights", sample_weights, f"({b},)", tuple(sample_weights.shape) == (b,))
+    if context is None:
+        context = prepare_loss_context(batch, config, generator)
+
+    transforms = torch.stack(
+        [
+            pose_vector_to_matrix(axis_angle[:, 0], translation[:, 0], invert=True),
+            pose_vector_to_matrix(axis_angle[:, 1], translation[:, 1], invert=False),
+        ],
+        1,
+    )  # (B, 2, 4, 4) T_source_target for sources (previous, next)
+    sources = batch.images[:, [PREVIOUS, NEXT]]
+    target = batch.images[:, CENTRE]
+    pixel_mask = None if context.masks is None else context.masks[0]
+
+    per_scale_pr: list[Tensor] = []
+    per_scale_sm: list[Tensor] = []
+    per_scale_total: list[Tensor] = []
+    for index, (s, disp) in enumerate(zip(config.scales, disparities, strict=True)):
+        full = (
+            disp
+            if s == 0
+            else F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
+        )
+        # A sigmoid that underflows to 0 would give infinite depth and NaN gradients.
+        depth = disp_to_depth(full.clamp_min(MIN_DISPARITY), config.min_depth_m, config.max_depth_m)
+        warped = warp_sources(sources, depth, transforms, batch.intrinsics, context.rays)
+        losses = _pairwise_reprojection(warped, target, config.ssim_weight)  # (B, 2, H, W)
+        if context.identity is not None:
+            losses = torch.cat([context.identity, losses], 1)
+        per_pixel = losses.min(1, keepdim=True).values  # (B, 1, H, W)
+        pr = _masked_image_mean(per_pixel, pixel_mask)
+        sm = smoothness_loss(
+            disp,
+            context.targets[index],
+            None if context.masks is None else context.masks[index],
+            config.smoothness_mode,
+        )
+        per_scale_pr.append(pr)
+        per_scale_sm.append(sm)
+        per_scale_total.append(pr + config.smoothness_weight / 2**s * sm)
+
+    n = len(config.scales)
+    per_sample = torch.stack(per_scale_total, 0).sum(0) / n
+    velocity = velocity_loss(translation, batch.distances_m)
+    if config.velocity_weight > 0:
+        per_sample = per_sample + config.velocity_weight * velocity
+    return LossTerms(
+        total=(per_sample * sample_weights).sum(),
+        per_sample=per_sample,
+        photometric=torch.stack(per_scale_pr, 0).sum(0) / n,
+        smoothness=torch.stack(per_scale_sm, 0).sum(0) / n,
+        velocity=velocity,
+        per_scale_photometric=per_scale_pr,
+    )

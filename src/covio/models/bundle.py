@@ -1,0 +1,111 @@
+"""The four networks of CoVIO and the configuration that builds them."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from covio.models.depth import DepthDecoder, disp_to_depth
+from covio.models.encoder import BACKBONES, ResnetEncoder
+from covio.models.pose import PoseDecoder
+
+__all__ = ["ModelConfig", "Networks"]
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """What is needed to rebuild the networks and use them.
+
+    Attributes:
+        backbone: DepthNet encoder (``resnet18`` default; ``resnet34``, ``resnet50``).
+        pose_backbone: PoseNet encoder (default: same as ``backbone``).
+        height, width: network input resolution in pixels (multiples of 32, at least 64).
+        scales: decoder output scales.
+        min_depth_m, max_depth_m: depth range of :func:`~covio.models.depth.disp_to_depth`
+            (``max_depth_m=None``: open-ended).
+    """
+
+    backbone: str = "resnet18"
+    pose_backbone: str | None = None
+    height: int = 192
+    width: int = 640
+    scales: tuple[int, ...] = (0, 1, 2, 3)
+    min_depth_m: float = 0.1
+    max_depth_m: float | None = None
+    num_pose_frames_to_predict: int = 2
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("backbone", "pose_backbone"):
+            value = getattr(self, name)
+            if value is not None and value not in BACKBONES:
+                raise ValueError(f"{name}: unknown {value!r}; choose one of {sorted(BACKBONES)}")
+        if self.height % 32 or self.width % 32 or self.height < 64 or self.width < 64:
+            raise ValueError(
+                f"height and width must be multiples of 32 and at least 64 (the 1/32 feature map "
+                f"needs two pixels for reflection padding), got {self.width}x{self.height}"
+            )
+        object.__setattr__(self, "scales", tuple(sorted(int(s) for s in self.scales)))
+
+    @property
+    def pose_backbone_name(self) -> str:
+        return self.pose_backbone or self.backbone
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["scales"] = list(self.scales)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ModelConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"model config: unknown keys {unknown}")
+        data = dict(data)
+        if "scales" in data:
+            data["scales"] = tuple(data["scales"])
+        return cls(**data)
+
+
+class Networks(nn.Module):
+    """DepthNet and PoseNet as four named submodules (the four state dicts of a checkpoint).
+
+    ``depth_encoder`` (1 image), ``depth_decoder``, ``pose_encoder`` (2 images), ``pose_decoder``.
+
+    Args:
+        config: architecture and resolution.
+        imagenet_weights: optional local torchvision weights file for the encoders' backbone.
+    """
+
+    PARTS = ("depth_encoder", "depth_decoder", "pose_encoder", "pose_decoder")
+
+    def __init__(self, config: ModelConfig, imagenet_weights: str | Path | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.depth_encoder = ResnetEncoder(config.backbone, 1, imagenet_weights)
+        self.depth_decoder = DepthDecoder(self.depth_encoder.num_ch_enc, config.scales)
+        pose_weights = imagenet_weights if config.pose_backbone_name == config.backbone else None
+        self.pose_encoder = ResnetEncoder(config.pose_backbone_name, 2, pose_weights)
+        self.pose_decoder = PoseDecoder(
+            self.pose_encoder.num_ch_enc, config.num_pose_frames_to_predict
+        )
+
+    def disparities(self, images: Tensor) -> list[Tensor]:
+        """``(B, 3, H, W)`` in ``[0, 1]`` → per-scale disparities ``(B, 1, H/2^s, W/2^s)``."""
+        return self.depth_decoder(self.depth_encoder(images))
+
+    def pose(self, image_a: Tensor, image_b: Tensor) -> tuple[Tensor, Tensor]:
+        """``(axis_angle, translation)``, each ``(B, 3)``, of ``T_b_a`` (``a`` before ``b``)."""
+        features = self.pose_encoder(torch.cat([image_a, image_b], 1))
+        axis_angle, translation = self.pose_decoder(features[-1])
+        return axis_angle[:, 0], translation[:, 0]
+
+    def depth(self, disp: Tensor) -> Tensor:
+        """Depth in metres from a disparity with this configuration's range."""
+        return disp_to_depth(disp, self.config.min_depth_m, self.config.max_depth_m)

@@ -1,0 +1,635 @@
+"""Source-domain pretraining of DepthNet and PoseNet, and the evaluation helpers it reports.
+
+Run directory layout (everything written atomically)::
+
+    RUN/
+      config.json              the PretrainConfig of the run
+      log.csv                  one row per step: epoch, step, losses, lr, seconds
+      checkpoints/epoch_NNN/   a covio checkpoint after each epoch (see covio.models.checkpoint)
+      training_state.pt        weights, optimizer, scheduler, epoch and every RNG state of the
+                               last finished epoch: what ``resume=True`` continues from
+
+The loop runs unchanged under ``torchrun --nproc_per_node N``: with ``WORLD_SIZE > 1`` it joins a
+process group (gloo on CPU, nccl on GPU), wraps the networks in DistributedDataParallel and
+gives each rank a disjoint share of every epoch's shuffled triplets. Rank 0 alone writes files.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.distributed as dist
+from torch import Tensor, nn
+
+from covio.batch import TripletBatch, flip_horizontally, jitter_colours
+from covio.data.frame import Frame
+from covio.data.frame import Sequence as FrameSequence
+from covio.data.gating import gate_sequence
+from covio.data.resize import resize_frame
+from covio.geometry import pose_vector_to_matrix
+from covio.io import atomic_write_bytes, atomic_write_text
+from covio.losses import LossConfig, LossTerms, self_supervised_loss
+from covio.models.bundle import ModelConfig, Networks
+from covio.models.checkpoint import save_checkpoint
+
+__all__ = [
+    "PretrainConfig",
+    "TripletDataset",
+    "TripletForward",
+    "depth_metrics",
+    "evaluate",
+    "pose_errors",
+    "pretrain",
+]
+
+LOG_FIELDS = ["epoch", "step", "loss", "photometric", "smoothness", "velocity", "lr", "seconds"]
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    """Settings of a pretraining run (defaults: the paper's optimiser and losses).
+
+    Attributes:
+        domains, frames, seeds: synthetic source sequences, one per (domain, seed), of
+            ``frames`` frames each (used when no sequences are passed to :func:`pretrain`).
+        height, width, backbone: network resolution and encoder.
+        epochs, batch_size: per process; the global batch is ``batch_size × WORLD_SIZE``.
+        learning_rate, lr_step_epochs, lr_gamma: Adam with a StepLR schedule.
+        min_distance_m: frames closer than this by the IMU are skipped when forming triplets.
+        jitter_probability: chance that a sample is colour-jittered (networks see the jittered
+            images, losses the originals); ``flip_probability``: chance of a horizontal flip.
+        max_steps_per_epoch: cap on steps per epoch (``None``: the whole data set).
+        seed: seeds weights, shuffling and augmentation.
+        imagenet_weights: optional local torchvision weights file for the encoders.
+    """
+
+    domains: tuple[str, ...] = ("sunny_city",)
+    frames: int = 200
+    seeds: tuple[int, ...] = (0,)
+    height: int = 96
+    width: int = 320
+    backbone: str = "resnet18"
+    epochs: int = 20
+    batch_size: int = 4
+    learning_rate: float = 1e-4
+    lr_step_epochs: int = 15
+    lr_gamma: float = 0.1
+    min_distance_m: float = 0.2
+    jitter_probability: float = 0.5
+    flip_probability: float = 0.0
+    max_steps_per_epoch: int | None = None
+    seed: int = 0
+    imagenet_weights: str | None = None
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def model_config(self) -> ModelConfig:
+        return ModelConfig(
+            backbone=self.backbone,
+            height=self.height,
+            width=self.width,
+            scales=self.loss.scales,
+            min_depth_m=self.loss.min_depth_m,
+            max_depth_m=self.loss.max_depth_m,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> PretrainConfig:
+        data = dict(data)
+        loss = dict(data.pop("loss", {}))
+        if "scales" in loss:
+            loss["scales"] = tuple(loss["scales"])
+        for key in ("domains", "seeds"):
+            if key in data:
+                data[key] = tuple(data[key])
+        return cls(**data, loss=LossConfig(**loss))
+
+
+# ---------------------------------------------------------------- data
+@dataclass
+class _Triplet:
+    frames: tuple[Frame, Frame, Frame]
+    distances_m: tuple[float, float]
+
+
+class TripletDataset:
+    """All gated triplets of some sequences, resized to network resolution and held in memory.
+
+    Frames are kept when the IMU says they are ``min_distance_m`` from the previous kept frame
+    (:func:`covio.data.gating.gate_sequence`); each run of three consecutive kept frames is a
+    triplet, with the carried-over distances. ``dataset[i]`` is a :class:`TripletBatch` of one.
+    """
+
+    def __init__(
+        self,
+        sequences: Sequence[FrameSequence],
+        height: int,
+        width: int,
+        min_distance_m: float = 0.2,
+    ) -> None:
+        self.triplets: list[_Triplet] = []
+        for seq in sequences:
+            kept = [
+                (resize_frame(frame, height, width), distance)
+                for _, frame, distance in gate_sequence(seq, min_distance_m)
+            ]
+            for k in range(1, len(kept) - 1):
+                self.triplets.append(
+                    _Triplet(
+                        (kept[k - 1][0], kept[k][0], kept[k + 1][0]),
+                        (kept[k][1], kept[k + 1][1]),
+                    )
+                )
+        if not self.triplets:
+            raise ValueError("no triplets: sequences too short or the vehicle did not move")
+        self.height, self.width = height, width
+        self._cache: dict[int, TripletBatch] = {}
+
+    def __len__(self) -> int:
+        return len(self.triplets)
+
+    def __getitem__(self, index: int) -> TripletBatch:
+        if index not in self._cache:
+            t = self.triplets[index]
+            self._cache[index] = TripletBatch.from_frames(
+                *t.frames, height=self.height, width=self.width, distances_m=t.distances_m
+            )
+        return self._cache[index]
+
+    def batch(self, indices: Sequence[int]) -> TripletBatch:
+        return TripletBatch.collate([self[i] for i in indices])
+
+
+def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:
+    """The synthetic source sequences named by ``config`` (rendered at network resolution)."""
+    from covio.synth import SyntheticSequence
+
+    return [
+        SyntheticSequence(d, frames=config.frames, height=config.height, width=config.width, seed=s)
+        for d in config.domains
+        for s in config.seeds
+    ]
+
+
+# ---------------------------------------------------------------- the model step
+class TripletForward(nn.Module):
+    """``forward(images (B, 3, 3, H, W))`` → disparities of the centre frames and the pose
+    parameters ``(B, 2, 3)`` of the pairs (previous, centre) and (centre, next).
+
+    A module with a ``forward`` so that DistributedDataParallel can wrap it; both pose pairs go
+    through the pose encoder in one call.
+    """
+
+    def __init__(self, nets: Networks) -> None:
+        super().__init__()
+        self.nets = nets
+
+    def forward(self, images: Tensor) -> tuple[list[Tensor], Tensor, Tensor]:
+        b = images.shape[0]
+        disps = self.nets.disparities(images[:, 1])
+        first = torch.cat([images[:, 0], images[:, 1]], 0)
+        second = torch.cat([images[:, 1], images[:, 2]], 0)
+        axis_angle, translation = self.nets.pose(first, second)
+        return (
+            disps,
+            axis_angle.reshape(2, b, 3).transpose(0, 1),
+            translation.reshape(2, b, 3).transpose(0, 1),
+        )
+
+
+def _augment(
+    batch: TripletBatch, config: PretrainConfig, generator: torch.Generator
+) -> TripletBatch:
+    if config.flip_probability > 0:
+        flips = torch.rand(batch.batch_size, generator=generator) < config.flip_probability
+        if flips.any():
+            parts = [
+                flip_horizontally(batch_i) if f else dataclasses.replace(batch_i, poses=None)
+                for batch_i, f in zip(_split(batch), flips.tolist(), strict=True)
+            ]
+            batch = TripletBatch.collate(parts)
+    augmented = jitter_colours(batch.images, generator, probability=config.jitter_probability)
+    return dataclasses.replace(batch, augmented=augmented)
+
+
+def _split(batch: TripletBatch) -> Iterator[TripletBatch]:
+    for i in range(batch.batch_size):
+        parts: dict[str, Any] = {}
+        for f in dataclasses.fields(batch):
+            value = getattr(batch, f.name)
+            parts[f.name] = None if value is None else value[i : i + 1]
+        yield TripletBatch(**parts)
+
+
+# ---------------------------------------------------------------- distributed helpers
+def _world() -> tuple[int, int]:
+    if dist.is_available() and dist.is_initialized():
+        return dist.get_rank(), dist.get_world_size()
+    return 0, 1
+
+
+def _init_distributed() -> bool:
+    if int(os.environ.get("WORLD_SIZE", "1")) <= 1 or dist.is_initialized():
+        return False
+    backend = "nccl" if torch.cuda.is_available() else "gloo"
+    dist.init_process_group(backend)
+    return True
+
+
+def _rng_state(generator: torch.Generator) -> dict[str, Any]:
+    return {
+        "generator": generator.get_state(),
+        "torch": torch.get_rng_state(),
+    }
+
+
+def _set_rng_state(generator: torch.Generator, state: dict[str, Any]) -> None:
+    generator.set_state(state["generator"])
+    torch.set_rng_state(state["torch"])
+
+
+# ---------------------------------------------------------------- the loop
+def pretrain(
+    config: PretrainConfig,
+    run_dir: str | Path,
+    *,
+    sequences: Sequence[FrameSequence] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    device: str | torch.device | None = None,
+    on_step: Callable[[int, LossTerms], None] | None = None,
+) -> Networks:
+    """Pretrain all four networks on the source sequences; returns the trained networks.
+
+    Args:
+        config: the run's settings (stored as ``RUN/config.json``).
+        run_dir: the run directory (layout in the module docstring).
+        sequences: any covio sequences; default: the synthetic ones of ``config``.
+        resume: continue from ``RUN/training_state.pt`` exactly (weights, optimizer,
+            scheduler, epoch, RNG); the stored config must equal ``config``.
+        progress: show a tqdm progress bar (rank 0).
+        device: default CUDA (local rank) when available, else CPU.
+        on_step: called after every optimiser step with the global step and the loss terms.
+    """
+    started_dist = _init_distributed()
+    rank, world = _world()
+    run_dir = Path(run_dir)
+    if device is None:
+        if torch.cuda.is_available():
+            device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(device)
+        else:
+            device = torch.device("cpu")
+    device = torch.device(device)
+    try:
+        torch.manual_seed(config.seed)
+        nets = Networks(config.model_config(), config.imagenet_weights).to(device)
+        dataset = TripletDataset(
+            sequences if sequences is not None else synthetic_sequences(config),
+            config.height,
+            config.width,
+            config.min_distance_m,
+        )
+        params = [p for p in nets.parameters() if p.requires_grad]
+        optimizer = torch.optim.Adam(params, lr=config.learning_rate)
+        scheduler = torch.optim.lr_scheduler.StepLR(
+            optimizer, config.lr_step_epochs, config.lr_gamma
+        )
+        generator = torch.Generator().manual_seed(config.seed * 1000 + rank)
+        start_epoch = 0
+        state_file = run_dir / "training_state.pt"
+        if resume and state_file.exists():
+            stored = json.loads((run_dir / "config.json").read_text())
+            ours = config.to_dict()
+            if {k: v for k, v in stored.items() if k != "epochs"} != {
+                k: v for k, v in ours.items() if k != "epochs"
+            }:
+                raise ValueError(
+                    f"{run_dir}: resume with a different configuration (only epochs may change)"
+                )
+            if rank == 0:
+                atomic_write_text(run_dir / "config.json", json.dumps(ours, indent=2))
+            state = torch.load(state_file, map_location="cpu", weights_only=False)
+            nets.load_state_dict(state["networks"])
+            optimizer.load_state_dict(state["optimizer"])
+            scheduler.load_state_dict(state["scheduler"])
+            start_epoch = int(state["epoch"])
+            _set_rng_state(generator, state["rng"][rank])
+        elif rank == 0:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(run_dir / "config.json", json.dumps(config.to_dict(), indent=2))
+        if rank == 0:
+            _trim_log(run_dir / "log.csv", start_epoch)
+        model: nn.Module = TripletForward(nets)
+        if world > 1:
+            model = nn.parallel.DistributedDataParallel(
+                model, device_ids=[device.index] if device.type == "cuda" else None
+            )
+        writer = _tensorboard(run_dir) if rank == 0 else None
+        steps_per_epoch = len(dataset) // (config.batch_size * world)
+        if config.max_steps_per_epoch is not None:
+            steps_per_epoch = min(steps_per_epoch, config.max_steps_per_epoch)
+        if steps_per_epoch < 1:
+            raise ValueError(
+                f"{len(dataset)} triplets are fewer than one global batch of "
+                f"{config.batch_size * world}"
+            )
+        for epoch in range(start_epoch, config.epochs):
+            _train_epoch(
+                model,
+                nets,
+                dataset,
+                optimizer,
+                config,
+                generator,
+                epoch,
+                steps_per_epoch,
+                rank,
+                world,
+                device,
+                run_dir,
+                progress,
+                writer,
+                on_step,
+            )
+            scheduler.step()
+            if world > 1:
+                # DDP syncs gradients, and buffers only at the start of each forward: make the
+                # batch-norm statistics of the last step identical everywhere (rank 0's).
+                for buffer_tensor in nets.buffers():
+                    dist.broadcast(buffer_tensor, 0)
+            rngs = _gather_rng(generator, world)
+            if rank == 0:
+                save_checkpoint(
+                    nets,
+                    run_dir / "checkpoints" / f"epoch_{epoch + 1:03d}",
+                    metadata={"epoch": epoch + 1, "pretrain": config.to_dict()},
+                )
+                buffer = io.BytesIO()
+                torch.save(
+                    {
+                        "networks": nets.state_dict(),
+                        "optimizer": optimizer.state_dict(),
+                        "scheduler": scheduler.state_dict(),
+                        "epoch": epoch + 1,
+                        "rng": rngs,
+                    },
+                    buffer,
+                )
+                atomic_write_bytes(state_file, buffer.getvalue())
+            if world > 1:
+                dist.barrier()
+        if writer is not None:
+            writer.close()
+        return nets.eval()
+    finally:
+        if started_dist:
+            dist.destroy_process_group()
+
+
+def _gather_rng(generator: torch.Generator, world: int) -> list[dict[str, Any]]:
+    mine = _rng_state(generator)
+    if world == 1:
+        return [mine]
+    gathered: list[Any] = [None] * world
+    dist.all_gather_object(gathered, mine)
+    return gathered
+
+
+def _train_epoch(
+    model: nn.Module,
+    nets: Networks,
+    dataset: TripletDataset,
+    optimizer: torch.optim.Optimizer,
+    config: PretrainConfig,
+    generator: torch.Generator,
+    epoch: int,
+    steps: int,
+    rank: int,
+    world: int,
+    device: torch.device,
+    run_dir: Path,
+    progress: bool,
+    writer: Any,
+    on_step: Callable[[int, LossTerms], None] | None,
+) -> None:
+    from tqdm import tqdm
+
+    model.train()
+    # Same permutation on every rank (seeded by epoch), then a disjoint share per rank.
+    order = torch.randperm(
+        len(dataset), generator=torch.Generator().manual_seed(config.seed * 100003 + epoch)
+    ).tolist()
+    share = order[rank::world]
+    bar = tqdm(
+        total=steps,
+        desc=f"epoch {epoch + 1}/{config.epochs}",
+        disable=not progress or rank != 0,
+        leave=False,
+    )
+    running: dict[str, float] = {}
+    rows = []
+    for step in range(steps):
+        t0 = time.perf_counter()
+        indices = share[step * config.batch_size : (step + 1) * config.batch_size]
+        batch = _augment(dataset.batch(indices), config, generator).to(device)
+        disps, axis_angle, translation = model(batch.network_images)
+        terms = self_supervised_loss(
+            batch, disps, axis_angle, translation, config.loss, generator=generator
+        )
+        optimizer.zero_grad(set_to_none=True)
+        terms.total.backward()
+        optimizer.step()
+        seconds = time.perf_counter() - t0
+        global_step = epoch * steps + step + 1
+        values = {
+            "loss": terms.total.item(),
+            "photometric": terms.photometric.mean().item(),
+            "smoothness": terms.smoothness.mean().item(),
+            "velocity": terms.velocity.mean().item(),
+        }
+        for k, v in values.items():
+            running[k] = v if k not in running else 0.9 * running[k] + 0.1 * v
+        rows.append(
+            {
+                "epoch": epoch + 1,
+                "step": global_step,
+                **values,
+                "lr": optimizer.param_groups[0]["lr"],
+                "seconds": seconds,
+            }
+        )
+        if writer is not None:
+            for k, v in values.items():
+                writer.add_scalar(f"train/{k}", v, global_step)
+        bar.set_postfix({k: f"{v:.4f}" for k, v in running.items()})
+        bar.update(1)
+        if on_step is not None:
+            on_step(global_step, terms)
+    bar.close()
+    if rank == 0:
+        _append_log(run_dir / "log.csv", rows)
+    del nets
+
+
+def _append_log(path: Path, rows: list[dict[str, Any]]) -> None:
+    existing = path.read_text() if path.exists() else ""
+    out = io.StringIO()
+    writer = csv.DictWriter(out, LOG_FIELDS)
+    if not existing:
+        writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, existing + out.getvalue())
+
+
+def _trim_log(path: Path, epochs_done: int) -> None:
+    """Drop log rows of epochs after ``epochs_done`` (a run stopped mid-epoch)."""
+    if not path.exists():
+        return
+    with open(path, newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if int(r["epoch"]) <= epochs_done]
+    out = io.StringIO()
+    writer = csv.DictWriter(out, LOG_FIELDS)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, out.getvalue())
+
+
+def _tensorboard(run_dir: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional
+        return None
+    return SummaryWriter(str(run_dir / "tensorboard"))
+
+
+# ---------------------------------------------------------------- evaluation
+def depth_metrics(
+    pred_m: Tensor,
+    gt_m: Tensor,
+    *,
+    median_scaling: bool = True,
+    min_depth_m: float = 1e-3,
+    max_depth_m: float = 80.0,
+) -> dict[str, float]:
+    """AbsRel, SqRel, RMSE (metres) and δ<1.25 over pixels with ground truth in range.
+
+    Args:
+        pred_m, gt_m: ``(B, 1, H, W)`` depths; ``gt_m == 0`` marks unknown pixels.
+        median_scaling: scale each image's prediction by ``median(gt) / median(pred)`` first.
+        min_depth_m, max_depth_m: evaluated range; predictions are clamped to it.
+
+    Returns:
+        ``{"abs_rel", "sq_rel", "rmse", "delta_1_25"}``, pixel-averaged per image, then averaged
+        over images (Monodepth2's protocol).
+    """
+    if pred_m.shape != gt_m.shape:
+        raise ValueError(f"pred_m {tuple(pred_m.shape)} and gt_m {tuple(gt_m.shape)} differ")
+    sums = {"abs_rel": 0.0, "sq_rel": 0.0, "rmse": 0.0, "delta_1_25": 0.0}
+    count = 0
+    for pred, gt in zip(
+        pred_m.reshape(pred_m.shape[0], -1), gt_m.reshape(gt_m.shape[0], -1), strict=True
+    ):
+        valid = (gt > min_depth_m) & (gt < max_depth_m)
+        if not valid.any():
+            continue
+        p, g = pred[valid].double(), gt[valid].double()
+        if median_scaling:
+            p = p * (g.median() / p.median())
+        p = p.clamp(min_depth_m, max_depth_m)
+        ratio = torch.maximum(p / g, g / p)
+        sums["abs_rel"] += ((p - g).abs() / g).mean().item()
+        sums["sq_rel"] += ((p - g) ** 2 / g).mean().item()
+        sums["rmse"] += math.sqrt(((p - g) ** 2).mean().item())
+        sums["delta_1_25"] += (ratio < 1.25).double().mean().item()
+        count += 1
+    if count == 0:
+        raise ValueError("no pixel with ground truth in range")
+    return {k: v / count for k, v in sums.items()}
+
+
+def pose_errors(pred_T: Tensor, gt_T: Tensor) -> dict[str, float]:
+    """Frame-to-frame pose error between relative transforms.
+
+    Args:
+        pred_T, gt_T: ``(N, 4, 4)`` relative poses of consecutive frames (same convention).
+
+    Returns:
+        ``{"translation_m", "rotation_deg"}``: mean ‖t_pred − t_gt‖ and mean rotation angle of
+        ``R_predᵀ R_gt`` (no scale alignment: the velocity loss makes the scale metric).
+    """
+    dt = (pred_T[:, :3, 3] - gt_T[:, :3, 3]).norm(dim=1)
+    R = pred_T[:, :3, :3].transpose(1, 2) @ gt_T[:, :3, :3]
+    cos = ((R.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
+    return {
+        "translation_m": dt.mean().item(),
+        "rotation_deg": torch.rad2deg(torch.arccos(cos)).mean().item(),
+    }
+
+
+@torch.no_grad()
+def evaluate(
+    nets: Networks,
+    dataset: TripletDataset,
+    loss_config: LossConfig | None = None,
+    batch_size: int = 4,
+    max_triplets: int | None = None,
+) -> dict[str, float]:
+    """Depth metrics (with and without median scaling), pose errors and the photometric loss of
+    ``nets`` on a triplet data set with ground truth (eval mode, no augmentation).
+
+    Pose: PoseNet on each (centre, next) pair against the ground truth ``T_next_centre``.
+    """
+    loss_config = loss_config or LossConfig(
+        scales=nets.config.scales,
+        min_depth_m=nets.config.min_depth_m,
+        max_depth_m=nets.config.max_depth_m,
+    )
+    was_training = nets.training
+    nets.eval()
+    device = next(nets.parameters()).device
+    forward = TripletForward(nets)
+    n = len(dataset) if max_triplets is None else min(len(dataset), max_triplets)
+    preds, gts, pose_pred, pose_gt, photometric = [], [], [], [], []
+    generator = torch.Generator().manual_seed(0)
+    for start in range(0, n, batch_size):
+        batch = dataset.batch(range(start, min(n, start + batch_size))).to(device)
+        disps, axis_angle, translation = forward(batch.images)
+        terms = self_supervised_loss(
+            batch, disps, axis_angle, translation, loss_config, generator=generator
+        )
+        photometric.append(terms.photometric.cpu())
+        if batch.depth_m is not None:
+            preds.append(nets.depth(disps[0]).cpu())
+            gts.append(batch.depth_m.cpu())
+        if batch.poses is not None:
+            poses = batch.poses.double()
+            pose_gt.append((torch.linalg.inv(poses[:, 2]) @ poses[:, 1]).cpu())
+            pose_pred.append(
+                pose_vector_to_matrix(axis_angle[:, 1], translation[:, 1]).double().cpu()
+            )
+    nets.train(was_training)
+    out = {"photometric": torch.cat(photometric).mean().item()}
+    if preds:
+        pred, gt = torch.cat(preds), torch.cat(gts)
+        for k, v in depth_metrics(pred, gt, median_scaling=True).items():
+            out[f"{k}_median"] = v
+        for k, v in depth_metrics(pred, gt, median_scaling=False).items():
+            out[k] = v
+    if pose_pred:
+        for k, v in pose_errors(torch.cat(pose_pred), torch.cat(pose_gt)).items():
+            out[f"pose_{k}"] = v
+    return out

@@ -1,0 +1,88 @@
+"""The ``covio checkpoint`` and ``covio infer`` commands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from covio.cli import checkpoint as checkpoint_cli
+from covio.cli import infer as infer_cli
+from covio.models import ModelConfig, Networks
+from covio.models.checkpoint import detect_format, load_checkpoint, save_checkpoint
+
+
+def _run(module, argv: list[str]) -> int:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    module.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+def test_convert_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    nets = Networks(ModelConfig(height=64, width=96))
+    src = save_checkpoint(nets, tmp_path / "ckpt")
+    assert (
+        _run(
+            checkpoint_cli,
+            ["checkpoint", "convert", str(src), str(tmp_path / "md2"), "--to", "monodepth2"],
+        )
+        == 0
+    )
+    assert detect_format(tmp_path / "md2") == "monodepth2"
+    assert (
+        _run(
+            checkpoint_cli,
+            [
+                "checkpoint",
+                "convert",
+                str(tmp_path / "md2"),
+                str(tmp_path / "cl"),
+                "--to",
+                "clslam",
+            ],
+        )
+        == 0
+    )
+    a, b = load_checkpoint(src), load_checkpoint(tmp_path / "cl")
+    for k, v in a.state_dict().items():
+        assert torch.equal(v, b.state_dict()[k])
+    capsys.readouterr()
+    assert _run(checkpoint_cli, ["checkpoint", "info", str(tmp_path / "cl")]) == 0
+    out = capsys.readouterr().out
+    assert "format:      clslam" in out and "96x64" in out and "resnet18" in out
+    assert _run(checkpoint_cli, ["checkpoint", "info", str(tmp_path)]) == 1
+
+
+def test_infer_writes_depth_and_pose(tmp_path: Path) -> None:
+    save_checkpoint(Networks(ModelConfig(height=64, width=96)), tmp_path / "ckpt")
+    rng = np.random.default_rng(0)
+    for name in ("a.png", "b.png"):
+        Image.fromarray(rng.integers(0, 255, (50, 120, 3), dtype=np.uint8)).save(tmp_path / name)
+    out = tmp_path / "out"
+    assert (
+        _run(
+            infer_cli,
+            [
+                "infer",
+                "--checkpoint",
+                str(tmp_path / "ckpt"),
+                str(tmp_path / "a.png"),
+                str(tmp_path / "b.png"),
+                "--out",
+                str(out),
+            ],
+        )
+        == 0
+    )
+    depth = np.load(out / "depth.npy")
+    assert depth.shape == (64, 96) and (depth >= 0.1 - 1e-6).all()
+    assert np.load(out / "disparity.npy").shape == (64, 96)
+    assert Image.open(out / "disparity.png").size == (96, 64)
+    pose = np.loadtxt(out / "pose.txt")
+    assert pose.shape == (4, 4) and np.allclose(pose[3], [0, 0, 0, 1])

@@ -1,0 +1,366 @@
+"""Tests of covio.losses against hand-computed and brute-force references."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from covio.batch import TripletBatch
+from covio.geometry import matrix_to_pose_vector, pose_vector_to_matrix, warp
+from covio.losses import (
+    LossConfig,
+    identity_losses,
+    prepare_loss_context,
+    reprojection_loss,
+    self_supervised_loss,
+    smoothness_loss,
+    ssim_dissimilarity,
+    velocity_loss,
+    warp_sources,
+)
+
+
+# ---------------------------------------------------------------- a hand-built planar scene
+def _texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A smooth but busy RGB texture on the plane, values in [0, 1]."""
+    channels = []
+    for k, (a, b, c) in enumerate([(3.1, 1.7, 0.3), (2.3, 4.1, 1.1), (5.3, 2.9, 2.0)]):
+        v = 0.5 + 0.25 * np.sin(a * x + c) * np.cos(b * y) + 0.2 * np.sin(1.3 * a * y - k)
+        channels.append(v)
+    return np.clip(np.stack(channels, -1), 0, 1)
+
+
+def _render_plane(K: np.ndarray, T_world_cam: np.ndarray, h: int, w: int, plane_z: float):
+    """Ray-cast a fronto-parallel textured plane ``z_world = plane_z``; returns image, depth."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(h * w)])
+    R, c = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    d = R @ rays
+    lam = (plane_z - c[2]) / d[2]
+    points = c[:, None] + lam * d
+    image = _texture(points[0], points[1]).reshape(h, w, 3)
+    depth = (lam * rays[2]).reshape(h, w)  # z in the camera frame
+    return image, depth
+
+
+def _pose(yaw: float, t: tuple[float, float, float]) -> np.ndarray:
+    T = np.eye(4)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    T[:3, :3] = [[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]]
+    T[:3, 3] = t
+    return T
+
+
+def planar_triplet(h: int = 32, w: int = 96, plane_z: float = 6.0):
+    """A triplet batch of a plane seen from three poses, with the ground-truth depth and the
+    network-style pose parameters ``(axis_angle (1, 2, 3), translation (1, 2, 3))``."""
+    K = np.array([[0.8 * w, 0, (w - 1) / 2], [0, 0.8 * w, (h - 1) / 2], [0, 0, 1]])
+    poses = [_pose(-0.02, (-0.05, 0, -0.6)), _pose(0.0, (0, 0, 0)), _pose(0.03, (0.04, 0.01, 0.6))]
+    renders = [_render_plane(K, T, h, w, plane_z) for T in poses]
+    images = torch.tensor(np.stack([r[0] for r in renders]), dtype=torch.float32)
+    images = images.permute(0, 3, 1, 2)[None]
+    depth = torch.tensor(renders[1][1], dtype=torch.float32)[None, None]
+    T = torch.tensor(np.stack(poses), dtype=torch.float64)
+    # PoseNet's parameters of T_later_earlier for (previous, centre) and (centre, next).
+    pairs = torch.stack([torch.linalg.inv(T[1]) @ T[0], torch.linalg.inv(T[2]) @ T[1]])
+    aa, t = matrix_to_pose_vector(pairs)
+    distances = torch.tensor([[0.6 * np.hypot(1, 0.05 / 0.6), np.linalg.norm(pairs[1, :3, 3])]])
+    batch = TripletBatch(
+        images=images,
+        intrinsics=torch.tensor(K, dtype=torch.float32)[None],
+        distances_m=distances.float(),
+        depth_m=depth,
+    )
+    return batch, aa.float()[None], t.float()[None]
+
+
+def _disparities_from_depth(depth: torch.Tensor, scales: tuple[int, ...], min_depth: float = 0.1):
+    disp = min_depth / depth
+    h, w = depth.shape[2:]
+    return [
+        disp if s == 0 else F.interpolate(disp, size=(h // 2**s, w // 2**s), mode="area")
+        for s in scales
+    ]
+
+
+# ---------------------------------------------------------------- photometric pieces
+def test_ssim_brute_force() -> None:
+    torch.manual_seed(0)
+    x, y = torch.rand(1, 2, 5, 6, dtype=torch.float64), torch.rand(1, 2, 5, 6, dtype=torch.float64)
+    got = ssim_dissimilarity(x, y)
+    px = F.pad(x, (1, 1, 1, 1), mode="reflect")[0]
+    py = F.pad(y, (1, 1, 1, 1), mode="reflect")[0]
+    for c in range(2):
+        for i in range(5):
+            for j in range(6):
+                a, b = (
+                    px[c, i : i + 3, j : j + 3].reshape(-1),
+                    py[c, i : i + 3, j : j + 3].reshape(-1),
+                )
+                ma, mb = a.mean(), b.mean()
+                va, vb = (a * a).mean() - ma**2, (b * b).mean() - mb**2
+                cov = (a * b).mean() - ma * mb
+                c1, c2 = 0.01**2, 0.03**2
+                ssim = (2 * ma * mb + c1) * (2 * cov + c2) / ((ma**2 + mb**2 + c1) * (va + vb + c2))
+                expected = torch.clamp((1 - ssim) / 2, 0, 1)
+                torch.testing.assert_close(got[0, c, i, j], expected)
+    assert ssim_dissimilarity(x, x).abs().max() < 1e-12
+
+
+def test_reprojection_loss_combines_ssim_and_l1() -> None:
+    x = torch.rand(2, 3, 4, 4, dtype=torch.float64)
+    y = torch.rand(2, 3, 4, 4, dtype=torch.float64)
+    expected = 0.85 * ssim_dissimilarity(x, y).mean(1, True) + 0.15 * (x - y).abs().mean(1, True)
+    torch.testing.assert_close(reprojection_loss(x, y), expected)
+    assert reprojection_loss(x, y).shape == (2, 1, 4, 4)
+
+
+def test_warp_sources_equals_warp_per_source() -> None:
+    batch, aa, t = planar_triplet(16, 32)
+    depth = batch.depth_m
+    transforms = torch.stack(
+        [
+            pose_vector_to_matrix(aa[:, 0], t[:, 0], invert=True),
+            pose_vector_to_matrix(aa[:, 1], t[:, 1]),
+        ],
+        1,
+    )
+    ctx = prepare_loss_context(batch, LossConfig())
+    sources = batch.images[:, [0, 2]]
+    got = warp_sources(sources, depth, transforms, batch.intrinsics, ctx.rays)
+    for s in range(2):
+        torch.testing.assert_close(
+            got[:, s],
+            warp(sources[:, s], depth, transforms[:, s], batch.intrinsics),
+            atol=1e-5,
+            rtol=0,
+        )
+
+
+def test_ground_truth_photometric_loss_far_below_identity() -> None:
+    batch, aa, t = planar_triplet()
+    config = LossConfig(automask=False, smoothness_weight=0.0, velocity_weight=0.0)
+    disps = _disparities_from_depth(batch.depth_m, (0,))
+    gt = self_supervised_loss(batch, disps, aa, t, dataclasses.replace(config, scales=(0,)))
+    identity = identity_losses(batch, noise_std=0.0).min(1).values.mean()
+    assert gt.photometric.item() < 0.25 * identity.item(), (gt.photometric, identity)
+    # a wrong pose (no motion) is much worse than the true one
+    zero = self_supervised_loss(
+        batch, disps, aa * 0, t * 0, dataclasses.replace(config, scales=(0,))
+    )
+    assert gt.photometric.item() < 0.5 * zero.photometric.item()
+
+
+def test_automask_takes_the_minimum_with_identity() -> None:
+    batch, aa, t = planar_triplet(16, 32)
+    disps = _disparities_from_depth(batch.depth_m * 3, (0,))  # wrong depth
+    with_mask = self_supervised_loss(batch, disps, aa * 0, t * 0, LossConfig(scales=(0,)))
+    without = self_supervised_loss(
+        batch, disps, aa * 0, t * 0, LossConfig(scales=(0,), automask=False)
+    )
+    assert with_mask.photometric.item() <= without.photometric.item() + 1e-4
+
+
+# ---------------------------------------------------------------- smoothness
+def _brute_force_smoothness(disp: torch.Tensor, img: torch.Tensor, mask=None) -> torch.Tensor:
+    b, _, h, w = disp.shape
+    out = torch.zeros(b, dtype=disp.dtype)
+    for i in range(b):
+        d = disp[i, 0] / (disp[i, 0].mean() + 1e-7)
+        sx, nx, sy, ny = 0.0, 0, 0.0, 0
+        for r in range(h):
+            for c in range(w):
+                if mask is not None and not mask[i, 0, r, c]:
+                    continue
+                if c + 1 < w:
+                    edge = (img[i, :, r, c] - img[i, :, r, c + 1]).abs().mean()
+                    sx += (d[r, c] - d[r, c + 1]).abs() * torch.exp(-edge)
+                    nx += 1
+                if r + 1 < h:
+                    edge = (img[i, :, r, c] - img[i, :, r + 1, c]).abs().mean()
+                    sy += (d[r, c] - d[r + 1, c]).abs() * torch.exp(-edge)
+                    ny += 1
+        out[i] = sx / max(nx, 1) + sy / max(ny, 1)
+    return out
+
+
+@pytest.mark.parametrize("with_mask", [False, True])
+def test_smoothness_equals_brute_force_per_image_mean(with_mask: bool) -> None:
+    torch.manual_seed(3)
+    disp = torch.rand(3, 1, 5, 7, dtype=torch.float64) + 0.1
+    img = torch.rand(3, 3, 5, 7, dtype=torch.float64)
+    mask = torch.rand(3, 1, 5, 7) > 0.3 if with_mask else None
+    torch.testing.assert_close(
+        smoothness_loss(disp, img, mask), _brute_force_smoothness(disp, img, mask)
+    )
+
+
+def test_reference_smoothness_reproduces_flattened_indexing() -> None:
+    torch.manual_seed(4)
+    disp = torch.rand(3, 1, 5, 7, dtype=torch.float64) + 0.1
+    img = torch.rand(3, 3, 5, 7, dtype=torch.float64)
+    ref = smoothness_loss(disp, img, mode="reference")
+    # sample i gets element i of the flattened batch gradients: row 0 of sample 0.
+    d = disp[0, 0] / (disp[0, 0].mean() + 1e-7)
+    for i in range(3):
+        gx = (d[0, i] - d[0, i + 1]).abs() * torch.exp(
+            -(img[0, :, 0, i] - img[0, :, 0, i + 1]).abs().mean()
+        )
+        gy = (d[0, i] - d[1, i]).abs() * torch.exp(
+            -(img[0, :, 0, i] - img[0, :, 1, i]).abs().mean()
+        )
+        torch.testing.assert_close(ref[i], gx + gy)
+    # and it is not the per-image mean
+    assert not torch.allclose(ref, smoothness_loss(disp, img))
+
+
+def test_smoothness_is_zero_for_constant_disparity() -> None:
+    assert smoothness_loss(torch.ones(2, 1, 4, 4), torch.rand(2, 3, 4, 4)).abs().max() < 1e-6
+
+
+# ---------------------------------------------------------------- velocity and totals
+def test_velocity_loss_by_hand() -> None:
+    t = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 1.0]]])
+    d = torch.tensor([[4.0, 1.5]])
+    torch.testing.assert_close(velocity_loss(t, d), torch.tensor([(1.0 + 0.5) / 2]))
+
+
+def _random_outputs(batch: TripletBatch, scales, dtype=torch.float32, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    b, h, w = batch.batch_size, batch.height, batch.width
+    disps = [
+        torch.rand(b, 1, h // 2**s, w // 2**s, generator=g, dtype=dtype) * 0.5 + 0.01
+        for s in scales
+    ]
+    aa = 0.01 * torch.randn(b, 2, 3, generator=g, dtype=dtype)
+    t = 0.3 * torch.randn(b, 2, 3, generator=g, dtype=dtype)
+    return disps, aa, t
+
+
+def _double(batch: TripletBatch) -> TripletBatch:
+    return dataclasses.replace(
+        batch,
+        images=batch.images.double(),
+        intrinsics=batch.intrinsics.double(),
+        distances_m=batch.distances_m.double(),
+    )
+
+
+def test_total_is_the_documented_combination() -> None:
+    batch, _, _ = planar_triplet(16, 32)
+    batch = TripletBatch.collate([batch, batch])
+    config = LossConfig(scales=(0, 1))
+    disps, aa, t = _random_outputs(batch, config.scales)
+    ctx = prepare_loss_context(batch, config, torch.Generator().manual_seed(0))
+    terms = self_supervised_loss(batch, disps, aa, t, config, context=ctx)
+    sm = [smoothness_loss(d, ctx.targets[i]) for i, d in enumerate(disps)]
+    expected = (
+        terms.per_scale_photometric[0]
+        + 1e-3 * sm[0]
+        + terms.per_scale_photometric[1]
+        + 1e-3 / 2 * sm[1]
+    ) / 2
+    expected = expected + 0.05 * velocity_loss(t, batch.distances_m)
+    torch.testing.assert_close(terms.per_sample, expected)
+    torch.testing.assert_close(terms.total, expected.mean())
+    weights = torch.tensor([0.8, 0.2])
+    weighted = self_supervised_loss(
+        batch, disps, aa, t, config, context=ctx, sample_weights=weights
+    )
+    torch.testing.assert_close(weighted.total, (expected * weights).sum())
+
+
+def test_precomputed_context_equals_fresh_computation() -> None:
+    batch, _, _ = planar_triplet(16, 32)
+    config = LossConfig(scales=(0, 1, 2))
+    disps, aa, t = _random_outputs(batch, config.scales)
+    ctx = prepare_loss_context(batch, config, torch.Generator().manual_seed(5))
+    a = self_supervised_loss(batch, disps, aa, t, config, context=ctx)
+    b = self_supervised_loss(
+        batch, disps, aa, t, config, generator=torch.Generator().manual_seed(5)
+    )
+    assert torch.equal(a.total, b.total)
+
+
+def test_full_mask_equals_no_mask_and_mask_restricts() -> None:
+    batch, _, _ = planar_triplet(16, 32)
+    config = LossConfig(scales=(0, 1))
+    disps, aa, t = _random_outputs(batch, config.scales)
+    g = torch.Generator
+    plain = self_supervised_loss(batch, disps, aa, t, config, generator=g().manual_seed(1))
+    full = dataclasses.replace(batch, mask=torch.ones(1, 1, 16, 32, dtype=torch.bool))
+    masked_all = self_supervised_loss(full, disps, aa, t, config, generator=g().manual_seed(1))
+    torch.testing.assert_close(plain.total, masked_all.total)
+    half = torch.zeros(1, 1, 16, 32, dtype=torch.bool)
+    half[..., :16] = True
+    # pixels outside the mask do not matter: perturb the disparity there
+    changed = [d.clone() for d in disps]
+    changed[0][..., 20:] = 0.9
+    a = self_supervised_loss(
+        dataclasses.replace(batch, mask=half),
+        disps[:1],
+        aa,
+        t,
+        dataclasses.replace(config, scales=(0,)),
+        generator=g().manual_seed(1),
+    )
+    b = self_supervised_loss(
+        dataclasses.replace(batch, mask=half),
+        changed[:1],
+        aa,
+        t,
+        dataclasses.replace(config, scales=(0,), smoothness_weight=0.0),
+        generator=g().manual_seed(1),
+    )
+    torch.testing.assert_close(a.photometric, b.photometric)
+
+
+def test_loss_gradcheck() -> None:
+    batch, _, _ = planar_triplet(8, 16)
+    batch = _double(batch)
+    config = LossConfig(scales=(0, 1), automask=False)
+    disps, aa, t = _random_outputs(batch, config.scales, torch.float64, seed=2)
+    ctx = prepare_loss_context(batch, config)
+
+    def f(d0, d1, aa_, t_):
+        return self_supervised_loss(batch, [d0, d1], aa_, t_, config, context=ctx).total
+
+    inputs = tuple(x.clone().requires_grad_() for x in (*disps, aa, t))
+    assert torch.autograd.gradcheck(f, inputs, atol=1e-5)
+
+
+def test_shape_errors() -> None:
+    batch, aa, t = planar_triplet(16, 32)
+    with pytest.raises(ValueError, match="disparities"):
+        self_supervised_loss(batch, [torch.rand(1, 1, 8, 8)], aa, t, LossConfig(scales=(0,)))
+    with pytest.raises(ValueError, match="translation"):
+        self_supervised_loss(
+            batch, [torch.rand(1, 1, 16, 32)], aa, t[:, :1], LossConfig(scales=(0,))
+        )
+
+
+def _synthetic_ground_truth_triplet(h: int = 64, w: int = 192, start: int = 3):
+    synth = pytest.importorskip("covio.synth")
+    seq = synth.SyntheticSequence("sunny_city", frames=start + 3, height=h, width=w, seed=0)
+    frames = [seq[start + i] for i in range(3)]
+    batch = TripletBatch.from_frames(*frames, height=h, width=w)
+    T = torch.tensor(np.stack([f.pose for f in frames]), dtype=torch.float64)
+    pairs = torch.stack([torch.linalg.inv(T[1]) @ T[0], torch.linalg.inv(T[2]) @ T[1]])
+    aa, t = matrix_to_pose_vector(pairs)
+    return batch, aa.float()[None], t.float()[None]
+
+
+def test_synthetic_ground_truth_photometric_loss_far_below_identity() -> None:
+    batch, aa, t = _synthetic_ground_truth_triplet()
+    assert batch.depth_m is not None
+    depth = torch.where(batch.depth_m > 0, batch.depth_m, torch.full_like(batch.depth_m, 1e3))
+    config = LossConfig(scales=(0,), automask=False, smoothness_weight=0.0, velocity_weight=0.0)
+    gt = self_supervised_loss(batch, _disparities_from_depth(depth, (0,)), aa, t, config)
+    identity = identity_losses(batch, noise_std=0.0).min(1).values.mean()
+    assert gt.photometric.item() < 0.4 * identity.item(), (gt.photometric, identity)
+    # the IMU distance agrees with the ground-truth translation
+    torch.testing.assert_close(t.norm(dim=-1), batch.distances_m, atol=0.02, rtol=0.02)

@@ -1,0 +1,121 @@
+"""Pretraining: metrics, exact resume, DDP on two CPU processes, and a learning test."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+import torch
+
+from covio.pretrain import (
+    PretrainConfig,
+    depth_metrics,
+    pose_errors,
+    pretrain,
+)
+
+synth = pytest.importorskip("covio.synth")
+
+TINY = PretrainConfig(
+    frames=14,
+    height=64,
+    width=128,
+    epochs=1,
+    batch_size=2,
+    max_steps_per_epoch=2,
+    flip_probability=0.5,
+)
+
+
+def test_depth_metrics_by_hand() -> None:
+    gt = torch.tensor([[[[2.0, 4.0, 0.0, 8.0]]]])
+    pred = torch.tensor([[[[1.0, 4.0, 5.0, 10.0]]]])
+    m = depth_metrics(pred, gt, median_scaling=False)
+    assert m["abs_rel"] == pytest.approx((0.5 + 0 + 0.25) / 3)
+    assert m["sq_rel"] == pytest.approx((1 / 2 + 0 + 4 / 8) / 3)
+    assert m["rmse"] == pytest.approx(((1 + 0 + 4) / 3) ** 0.5)
+    assert m["delta_1_25"] == pytest.approx(1 / 3)  # ratios 2, 1, 1.25 (not < 1.25)
+    scaled = depth_metrics(pred * 3, gt, median_scaling=True)  # scale-invariant
+    assert scaled == pytest.approx(depth_metrics(pred, gt, median_scaling=True))
+
+
+def test_pose_errors_by_hand() -> None:
+    gt = torch.eye(4, dtype=torch.float64)[None].repeat(2, 1, 1)
+    pred = gt.clone()
+    pred[0, :3, 3] = torch.tensor([0.3, 0.4, 0.0])
+    c, s = torch.cos(torch.tensor(0.1)), torch.sin(torch.tensor(0.1))
+    pred[1, :2, :2] = torch.tensor([[c, -s], [s, c]])
+    e = pose_errors(pred, gt)
+    assert e["translation_m"] == pytest.approx(0.25)
+    assert e["rotation_deg"] == pytest.approx(torch.rad2deg(torch.tensor(0.1)).item() / 2, rel=1e-4)
+
+
+def _weights(nets: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in nets.state_dict().items()}
+
+
+def test_resume_is_exact(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    config = dataclasses.replace(TINY, epochs=2)
+    straight = _weights(pretrain(config, tmp_path / "a", progress=False))
+    pretrain(dataclasses.replace(config, epochs=1), tmp_path / "b", progress=False)
+    resumed = _weights(pretrain(config, tmp_path / "b", resume=True, progress=False))
+    assert straight.keys() == resumed.keys()
+    for key in straight:
+        assert torch.equal(straight[key], resumed[key]), key
+    log_a = (tmp_path / "a" / "log.csv").read_text().splitlines()
+    log_b = (tmp_path / "b" / "log.csv").read_text().splitlines()
+    assert len(log_a) == len(log_b) == 1 + 2 * 2
+    assert [r.split(",")[:6] for r in log_a] == [r.split(",")[:6] for r in log_b]
+    assert (tmp_path / "b" / "checkpoints" / "epoch_002" / "covio.json").exists()
+    with pytest.raises(ValueError, match="different configuration"):
+        pretrain(
+            dataclasses.replace(config, learning_rate=1.0),
+            tmp_path / "b",
+            resume=True,
+            progress=False,
+        )
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path: Path) -> None:
+    script = tmp_path / "ddp.py"
+    script.write_text(
+        textwrap.dedent(f"""
+        import os, torch
+        from covio.pretrain import PretrainConfig, pretrain
+        torch.set_num_threads(1)
+        config = PretrainConfig(frames=14, height=64, width=128, epochs=1, batch_size=1,
+                                max_steps_per_epoch=2)
+        nets = pretrain(config, {str(tmp_path / "run")!r}, progress=False)
+        torch.save(nets.state_dict(), {str(tmp_path)!r} + f"/rank{{os.environ['RANK']}}.pt")
+    """)
+    )
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node",
+            "2",
+            "--master_port",
+            "29517",
+            str(script),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    a = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    b = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    assert (tmp_path / "run" / "checkpoints" / "epoch_001" / "covio.json").exists()
