@@ -153,9 +153,9 @@ class TripletBatch:
         intrinsics = torch.from_numpy(frames[CENTRE].intrinsics).float()[None]
         mask = depth = poses = None
         if frames[CENTRE].mask is not None:
-            mask = torch.from_numpy(frames[CENTRE].mask)[None, None]
+            mask = torch.from_numpy(np.array(frames[CENTRE].mask))[None, None]
         if frames[CENTRE].depth is not None:
-            depth = torch.from_numpy(np.ascontiguousarray(frames[CENTRE].depth)).float()[None, None]
+            depth = torch.from_numpy(np.array(frames[CENTRE].depth, np.float32))[None, None]
         if all(f.pose is not None for f in frames):
             stacked = np.stack([np.asarray(f.pose) for f in frames])
             poses = torch.from_numpy(stacked).float()[None]

@@ -7,6 +7,8 @@ import dataclasses
 import json
 from pathlib import Path
 
+from covio.cli.data import add_source_options, source_options
+from covio.data.sources import FORMATS, detect_format, open_source
 from covio.losses import LossConfig
 from covio.pretrain import PretrainConfig, pretrain
 
@@ -59,6 +61,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
     parser.add_argument("--no-progress", action="store_true")
+    parser.add_argument(
+        "--source",
+        type=Path,
+        action="append",
+        metavar="PATH",
+        help="train on a dataset or recording instead of synthetic domains (repeatable; any "
+        "format of `covio data info`, resized to --height x --width)",
+    )
+    parser.add_argument("--format", choices=FORMATS, help="format of --source (default: detected)")
+    add_source_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -84,6 +96,17 @@ def run(args: argparse.Namespace) -> int:
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
         config = dataclasses.replace(stored, epochs=args.epochs) if stored != config else config
-    pretrain(config, args.out, resume=args.resume, progress=not args.no_progress)
+    sequences = None
+    if args.source:
+        sequences = []
+        for path in args.source:
+            fmt = args.format or detect_format(path)
+            opened = open_source(
+                path, fmt, height=args.height, width=args.width, **source_options(args, fmt)
+            )
+            sequences += opened if isinstance(opened, list) else [opened]
+    pretrain(
+        config, args.out, sequences=sequences, resume=args.resume, progress=not args.no_progress
+    )
     print(f"pretrained: {args.out / 'checkpoints'}")
     return 0

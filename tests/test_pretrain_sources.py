@@ -1,0 +1,31 @@
+"""`covio pretrain --source` trains on any dataset format, here the KITTI layout on disk."""
+
+from __future__ import annotations
+
+import argparse
+
+from covio.cli import pretrain as pretrain_cli
+from covio.models.checkpoint import load_checkpoint
+from covio.synth import SyntheticSequence
+from covio.synth.export import write_synthetic
+
+
+def test_pretrain_on_a_kitti_layout_source(tmp_path) -> None:
+    write_synthetic(
+        SyntheticSequence("forest_road", 14, 64, 96, seed=3),
+        tmp_path / "data",
+        "05",
+        progress=False,
+    )
+    parser = argparse.ArgumentParser()
+    pretrain_cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(
+        ["pretrain", "--out", str(tmp_path / "run"), "--source", str(tmp_path / "data")]
+        + ["--height", "64", "--width", "64", "--epochs", "1", "--max-steps-per-epoch", "1"]
+        + ["--batch-size", "2", "--no-progress"]
+    )
+    assert args.func(args) == 0
+    checkpoints = sorted((tmp_path / "run" / "checkpoints").iterdir())
+    assert checkpoints, "a checkpoint per epoch"
+    nets = load_checkpoint(checkpoints[-1])
+    assert (nets.config.height, nets.config.width) == (64, 64)
