@@ -20,9 +20,24 @@ def test_pretrain_on_a_kitti_layout_source(tmp_path) -> None:
     parser = argparse.ArgumentParser()
     pretrain_cli.register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(
-        ["pretrain", "--out", str(tmp_path / "run"), "--source", str(tmp_path / "data")]
-        + ["--height", "64", "--width", "64", "--epochs", "1", "--max-steps-per-epoch", "1"]
-        + ["--batch-size", "2", "--no-progress"]
+        [
+            "pretrain",
+            "--out",
+            str(tmp_path / "run"),
+            "--source",
+            str(tmp_path / "data"),
+            "--height",
+            "64",
+            "--width",
+            "64",
+            "--epochs",
+            "1",
+            "--max-steps-per-epoch",
+            "1",
+            "--batch-size",
+            "2",
+            "--no-progress",
+        ]
     )
     assert args.func(args) == 0
     checkpoints = sorted((tmp_path / "run" / "checkpoints").iterdir())
