@@ -1,0 +1,526 @@
+"""The background learner: the synchronous learner's step in a separate (spawned) process.
+
+The main process keeps a *mailbox* of one frame. :meth:`LearnerProcess.offer` puts the newest
+frame there; a frame still waiting when a newer one arrives is *skipped* (counted) and its IMU
+samples are prepended to the newer frame's, so the learner's distance gate integrates the
+whole drive (the IMU of skipped frames still counts). A feeder thread hands the mailbox's frame
+to the learner as soon as it reports free, so the learner always learns from the newest data and
+no backlog builds up.
+
+Protocol over one :func:`multiprocessing.Pipe` (child → parent): ``_Ready`` once loaded,
+``_Done`` after every step, ``_Failed`` with the traceback before a crash exit, ``_Saved`` after
+a final save; (parent → child) ``_Job`` or ``_Stop``. The child exits when the pipe closes, so
+a dead parent never leaves it behind; the parent notices a dead child by the pipe's EOF.
+
+Every ``publish_every`` adapted steps the child publishes its decoders to the
+:class:`~covio.realtime.channel.WeightChannel`. A restarted learner starts from the base
+networks with the last published decoders (optimiser state, replay buffer, gate and triplet
+history start afresh, unless a saved state is given).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import multiprocessing as mp
+import os
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from covio.data.frame import Frame, Imu
+from covio.models.bundle import ModelConfig, Networks
+from covio.online import Learner, OnlineConfig
+from covio.realtime.channel import ChannelSpec, WeightChannel
+
+__all__ = [
+    "LearnerProcess",
+    "LearnerReport",
+    "LearnerSettings",
+    "load_networks",
+    "merge_imu",
+    "save_networks",
+]
+
+Status = Literal["stopped", "starting", "running", "dead"]
+
+
+def save_networks(networks: Networks, path: str | Path) -> Path:
+    """Write ``networks`` (config and all four state dicts) as one file a learner process can
+    load with :func:`load_networks`."""
+    path = Path(path)
+    state = {k: v.detach().cpu() for k, v in networks.state_dict().items()}
+    torch.save({"model": networks.config.to_dict(), "state": state}, path)
+    return path
+
+
+def load_networks(source: str | Path) -> Networks:
+    """Networks from a checkpoint directory (any format :func:`load_checkpoint` reads) or from
+    a file written by :func:`save_networks`."""
+    source = Path(source)
+    if source.is_dir():
+        from covio.models.checkpoint import load_checkpoint
+
+        return load_checkpoint(source)
+    data = torch.load(source, map_location="cpu", weights_only=True)
+    nets = Networks(ModelConfig.from_dict(data["model"]))
+    nets.load_state_dict(data["state"])
+    return nets.eval()
+
+
+def merge_imu(first: Imu, second: Imu) -> Imu:
+    """The samples of ``first`` followed by those of ``second`` (samples of ``second`` not
+    after the last of ``first`` are dropped, so timestamps stay strictly increasing)."""
+    keep = second.timestamps_s > first.timestamps_s[-1]
+
+    def cat(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
+        if a is None or b is None:
+            return None
+        return np.concatenate([a, b[keep]])
+
+    return Imu(
+        np.concatenate([first.timestamps_s, second.timestamps_s[keep]]),
+        np.concatenate([first.speed_mps, second.speed_mps[keep]]),
+        cat(first.angular_velocity_radps, second.angular_velocity_radps),
+        cat(first.linear_acceleration_mps2, second.linear_acceleration_mps2),
+    )
+
+
+@dataclass(frozen=True)
+class LearnerSettings:
+    """How the learner process runs.
+
+    Attributes:
+        online: the synchronous learner's configuration (``b``, ``c``, buffer, gate, ...).
+        publish_every: ``K``: publish the decoders after every ``K``-th adapted step (a step
+            that ran its ``c`` update cycles).
+        num_threads: torch threads inside the learner process.
+        sequence_name: name of the deployment (keys of replay-buffer entries).
+        extra_delay_s: sleep after every step (to slow the learner down in tests/benchmarks).
+        start_timeout_s: how long :meth:`LearnerProcess.start` waits for the child to load.
+    """
+
+    online: OnlineConfig = field(default_factory=OnlineConfig)
+    publish_every: int = 1
+    num_threads: int = 1
+    sequence_name: str = "sequence"
+    extra_delay_s: float = 0.0
+    start_timeout_s: float = 120.0
+
+    def __post_init__(self) -> None:
+        if self.publish_every < 1:
+            raise ValueError(f"publish_every must be >= 1, got {self.publish_every}")
+        if self.num_threads < 1:
+            raise ValueError(f"num_threads must be >= 1, got {self.num_threads}")
+
+
+@dataclass(frozen=True)
+class LearnerReport:
+    """What the learner did with one frame it took (sent back after its step).
+
+    Attributes:
+        index: the frame's index in the stream.
+        skipped_before: frames skipped (never seen by the learner) since the one it took
+            before this.
+        kept: passed the learner's distance gate; ``adapted``: ran its update cycles.
+        distance_m: IMU distance from the learner's previous kept frame.
+        losses: last cycle's loss terms (empty when not adapted).
+        seconds: wall time of the step (s), ``waited_s``: time the frame spent in the mailbox.
+        updates: optimiser steps so far; ``adapted_steps``: adapted frames so far.
+        published_version: the version this step published, or ``None``.
+        buffer_size: replay-buffer size after the step.
+        finished_at_s: ``time.monotonic()`` of the parent when the report arrived.
+    """
+
+    index: int
+    skipped_before: int
+    kept: bool
+    adapted: bool
+    distance_m: float
+    losses: dict[str, float]
+    seconds: float
+    waited_s: float
+    updates: int
+    adapted_steps: int
+    published_version: int | None
+    buffer_size: int
+    finished_at_s: float = math.nan
+
+
+# ---------------------------------------------------------------------- messages
+@dataclass(frozen=True)
+class _Job:
+    index: int
+    frame: Frame
+    skipped_before: int
+    waited_s: float
+
+
+@dataclass(frozen=True)
+class _Stop:
+    save_to: str | None = None
+
+
+@dataclass(frozen=True)
+class _Ready:
+    pid: int
+    resumed_version: int
+
+
+@dataclass(frozen=True)
+class _Failed:
+    error: str
+
+
+@dataclass(frozen=True)
+class _Saved:
+    path: str
+
+
+def _decoder_state(nets: Networks, channel: WeightChannel) -> dict[str, torch.Tensor]:
+    state = nets.state_dict()
+    return {name: state[name] for name in channel.layout.names}
+
+
+def _learner_main(
+    conn: Connection,
+    settings: LearnerSettings,
+    source: str,
+    channel_spec: ChannelSpec,
+    state_path: str | None,
+) -> None:
+    """Entry point of the learner process (spawn)."""
+    torch.set_num_threads(settings.num_threads)
+    channel: WeightChannel | None = None
+    try:
+        nets = load_networks(source)
+        channel = WeightChannel.attach(channel_spec)
+        version, published = channel.read_state()
+        if version > 0:  # a restart: continue from the last published decoders
+            nets.load_state_dict(published, strict=False)
+        learner = Learner(nets, settings.online)
+        learner.begin_sequence(settings.sequence_name)
+        if state_path is not None:  # a saved learner (weights, optimiser, buffer) continues
+            _load_state(learner, Path(state_path))
+            learner.begin_sequence(settings.sequence_name)
+        conn.send(_Ready(os.getpid(), version))
+        adapted_steps = 0
+        while True:
+            message = conn.recv()
+            if isinstance(message, _Stop):
+                if message.save_to is not None:
+                    _save_state(learner, Path(message.save_to))
+                    conn.send(_Saved(message.save_to))
+                break
+            job: _Job = message
+            start = time.perf_counter()
+            result = learner.step(job.frame, job.index)
+            if settings.extra_delay_s > 0:
+                time.sleep(settings.extra_delay_s)
+            published_version = None
+            if result.adapted:
+                adapted_steps += 1
+                if adapted_steps % settings.publish_every == 0:
+                    published_version = channel.publish(_decoder_state(nets, channel))
+            conn.send(
+                LearnerReport(
+                    index=job.index,
+                    skipped_before=job.skipped_before,
+                    kept=result.kept,
+                    adapted=result.adapted,
+                    distance_m=result.distance_m,
+                    losses=dict(result.losses),
+                    seconds=time.perf_counter() - start,
+                    waited_s=job.waited_s,
+                    updates=learner.updates,
+                    adapted_steps=adapted_steps,
+                    published_version=published_version,
+                    buffer_size=result.buffer_size,
+                )
+            )
+    except (EOFError, BrokenPipeError, ConnectionResetError):
+        pass  # the parent went away: nothing to report to
+    except BaseException:
+        try:
+            conn.send(_Failed(traceback.format_exc()))
+        except (OSError, ValueError):
+            pass
+        raise SystemExit(1) from None
+    finally:
+        if channel is not None:
+            channel.close()
+        conn.close()
+
+
+def _save_state(learner: Learner, directory: Path) -> None:
+    """``directory/learner.pt`` (weights, optimiser, random state, gate, history) and
+    ``directory/buffer/`` (the replay buffer), as ``covio adapt`` lays them out."""
+    from covio.io import atomic_write
+
+    directory.mkdir(parents=True, exist_ok=True)
+    import shutil
+
+    if (directory / "buffer").exists():
+        shutil.rmtree(directory / "buffer")
+    learner.buffer.save(directory / "buffer")
+    state = learner.state_dict()
+    atomic_write(directory / "learner.pt", lambda tmp: torch.save(state, tmp))
+
+
+def _load_state(learner: Learner, directory: Path) -> None:
+    from covio.replay import ReplayBuffer
+
+    state = torch.load(directory / "learner.pt", map_location="cpu", weights_only=False)
+    learner.load_state_dict(state)
+    if (directory / "buffer").exists():
+        learner.buffer = ReplayBuffer.load(directory / "buffer", attach=False)
+
+
+class LearnerProcess:
+    """Owns the learner process, its mailbox and the feeder thread (see the module docstring).
+
+    Args:
+        source: the networks to start from: a checkpoint directory or a :func:`save_networks`
+            file (loaded inside the child).
+        channel: the weight channel, created by the caller (it outlives learner restarts).
+        settings: how the learner runs.
+        on_report: optional callback for every :class:`LearnerReport` (feeder thread).
+    """
+
+    def __init__(
+        self,
+        source: str | Path,
+        channel: WeightChannel,
+        settings: LearnerSettings = LearnerSettings(),
+        on_report: Callable[[LearnerReport], None] | None = None,
+    ) -> None:
+        self.source = str(source)
+        self.channel = channel
+        self.settings = settings
+        self.on_report = on_report
+        self.reports: list[LearnerReport] = []
+        self.errors: list[str] = []
+        self.status: Status = "stopped"
+        self.exitcode: int | None = None
+        self.pid: int | None = None
+        self.skipped = 0  # frames that never reached the learner
+        self.taken = 0  # frames handed to the learner
+        self.restarts = 0
+        self._ctx = mp.get_context("spawn")
+        self._process: Any = None
+        self._conn: Connection | None = None
+        self._thread: threading.Thread | None = None
+        self._cond = threading.Condition()
+        self._pending: _Job | None = None
+        self._pending_since = 0.0
+        self._skipped_since_taken = 0
+        self._busy = False
+        self._stopping = False
+        self._save_to: str | None = None
+        self._ready = threading.Event()
+
+    # ------------------------------------------------------------------ life cycle
+    def start(self, state_path: str | Path | None = None) -> None:
+        """Spawn the learner and wait until it has loaded its networks.
+
+        ``state_path``: a directory written by :meth:`stop` with ``save_to`` to resume from.
+        Raises ``RuntimeError`` when the child fails to start (its traceback in the message).
+        """
+        if self.status in ("starting", "running"):
+            raise RuntimeError("learner already running")
+        parent_conn, child_conn = self._ctx.Pipe(duplex=True)
+        process = self._ctx.Process(
+            target=_learner_main,
+            args=(
+                child_conn,
+                self.settings,
+                self.source,
+                self.channel.spec,
+                None if state_path is None else str(state_path),
+            ),
+            name="covio-learner",
+            daemon=True,
+        )
+        with self._cond:
+            self._stopping = False
+            self._busy = True  # until the child reports ready
+            self._ready.clear()
+            self.status = "starting"
+            self.exitcode = None
+        process.start()
+        child_conn.close()  # so the child's death reads as EOF here
+        self._process, self._conn, self.pid = process, parent_conn, process.pid
+        self._thread = threading.Thread(target=self._feed, name="covio-learner-feeder", daemon=True)
+        self._thread.start()
+        if not self._ready.wait(self.settings.start_timeout_s):
+            self.stop()
+            raise RuntimeError("learner did not start in time")
+        if self.status != "running":
+            self._join()
+            raise RuntimeError(
+                f"learner failed to start:\n{self.errors[-1] if self.errors else ''}"
+            )
+
+    def restart(self) -> None:
+        """Start a new learner after a crash (or a stop), from the last published decoders."""
+        if self.status in ("starting", "running"):
+            raise RuntimeError("learner is running; stop it first")
+        self._join()
+        self.restarts += 1
+        self.start()
+
+    @property
+    def alive(self) -> bool:
+        return self.status == "running"
+
+    def stop(self, timeout_s: float = 10.0, save_to: str | Path | None = None) -> None:
+        """Ask the learner to finish its step and exit; terminate, then kill it if it does not
+        within ``timeout_s``. ``save_to``: directory for its state and replay buffer."""
+        with self._cond:
+            self._stopping = True
+            self._save_to = None if save_to is None else str(save_to)
+            self._cond.notify_all()
+        self._join(timeout_s)
+        self.drop_pending()  # never reached the learner: skipped
+
+    def _join(self, timeout_s: float = 10.0) -> None:
+        process = self._process
+        if process is not None:
+            process.join(timeout_s)
+            if process.is_alive():
+                process.terminate()
+                process.join(2.0)
+            if process.is_alive():
+                process.kill()
+                process.join(2.0)
+            self.exitcode = process.exitcode
+            process.close()
+            self._process = None
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        with self._cond:
+            if self.status != "dead":
+                self.status = "stopped"
+
+    def __enter__(self) -> LearnerProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # ------------------------------------------------------------------ frames
+    def offer(self, frame: Frame, index: int) -> None:
+        """Put the newest frame in the mailbox (never blocks on the learner)."""
+        with self._cond:
+            now = time.monotonic()
+            if self._pending is not None:
+                self.skipped += 1
+                self._skipped_since_taken += 1
+                if self.status in ("starting", "running"):
+                    frame = dataclasses.replace(
+                        frame, imu=merge_imu(self._pending.frame.imu, frame.imu)
+                    )
+            else:
+                self._pending_since = now
+            self._pending = _Job(index, frame, self._skipped_since_taken, 0.0)
+            self._cond.notify_all()
+
+    def wait_idle(self, timeout_s: float = 60.0) -> bool:
+        """Wait until the mailbox is empty and the learner is free (or dead)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self.status in ("starting", "running") and (
+                self._pending is not None or self._busy
+            ):
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cond.wait(left)
+        return True
+
+    def drop_pending(self) -> bool:
+        """Discard the frame waiting in the mailbox (counted as skipped); ``True`` if any."""
+        with self._cond:
+            if self._pending is None:
+                return False
+            self._pending = None
+            self.skipped += 1
+            self._skipped_since_taken += 1
+            return True
+
+    # ------------------------------------------------------------------ feeder thread
+    def _next_job(self, conn: Connection) -> _Job | _Stop:
+        """Wait for a frame in the mailbox (or a stop); meanwhile watch the pipe, which only
+        becomes readable while the learner idles if it died (EOF)."""
+        while True:
+            with self._cond:
+                if self._stopping:
+                    return _Stop(self._save_to)
+                if self._pending is not None:
+                    pending = self._pending
+                    self._pending = None
+                    self._skipped_since_taken = 0
+                    self.taken += 1
+                    self._busy = True
+                    return dataclasses.replace(
+                        pending, waited_s=time.monotonic() - self._pending_since
+                    )
+                self._cond.wait(0.05)
+            if conn.poll(0):
+                message = conn.recv()  # EOFError when the child died
+                if isinstance(message, _Failed):
+                    self.errors.append(message.error)
+
+    def _feed(self) -> None:
+        conn = self._conn
+        assert conn is not None
+        try:
+            while True:
+                message = conn.recv()
+                if isinstance(message, _Ready):
+                    with self._cond:
+                        self.status = "running"
+                        self._busy = False
+                        self._cond.notify_all()
+                    self._ready.set()
+                elif isinstance(message, LearnerReport):
+                    report = dataclasses.replace(message, finished_at_s=time.monotonic())
+                    self.reports.append(report)
+                    if self.on_report is not None:
+                        self.on_report(report)
+                    with self._cond:
+                        self._busy = False
+                        self._cond.notify_all()
+                elif isinstance(message, _Failed):
+                    self.errors.append(message.error)
+                    continue  # the EOF follows
+                elif isinstance(message, _Saved):
+                    return
+                job = self._next_job(conn)
+                if isinstance(job, _Stop):
+                    conn.send(job)
+                    if job.save_to is None:
+                        return
+                else:
+                    conn.send(job)
+        except (EOFError, OSError):
+            with self._cond:
+                if not self._stopping or self.errors:
+                    self.status = "dead"
+                    if not self.errors:
+                        self.errors.append("learner process exited unexpectedly")
+                self._busy = False
+                self._cond.notify_all()
+            self._ready.set()

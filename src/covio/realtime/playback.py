@@ -1,0 +1,209 @@
+"""Replay a recorded sequence through the asynchronous variant at its real (or a given) rate.
+
+Frame ``i`` is pushed at ``start + (t_i − t_0)`` (its recorded timestamps) or ``start + i / rate``;
+when a push finishes late, the next one starts at once (its delay is logged as ``late_s``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from covio.data.frame import Frame
+from covio.realtime.learner import LearnerReport
+from covio.realtime.predictor import PoseEstimate
+from covio.realtime.stream import RealtimeOdometry
+
+__all__ = ["LOG_COLUMNS", "PlaybackResult", "play", "write_playback"]
+
+LOG_COLUMNS = (
+    "frame",
+    "timestamp_s",
+    "latency_s",
+    "late_s",
+    "weights_version",
+    "predictor_kept",
+    "learner_took",
+    "learner_skipped_before",
+    "learner_kept",
+    "learner_adapted",
+    "learner_seconds",
+    "learner_waited_s",
+    "loss",
+    "buffer_size",
+    "published_version",
+)
+
+
+@dataclass
+class PlaybackResult:
+    """What a replay produced.
+
+    Attributes:
+        estimates: one per frame, in order.
+        late_s: ``(N,)`` how far behind schedule each push started (seconds, >= 0).
+        reports: the learner's reports (frames it took), in order.
+        skipped: frames the learner never saw.
+        wall_s: duration of the replay (first push to last pose).
+        learner_status: at the end (``"running"``, ``"dead"``, ``"disabled"``, ...).
+        learner_error: the learner's failure, if any.
+    """
+
+    estimates: list[PoseEstimate]
+    late_s: np.ndarray
+    reports: list[LearnerReport] = field(default_factory=list)
+    skipped: int = 0
+    wall_s: float = 0.0
+    learner_status: str = "disabled"
+    learner_error: str | None = None
+
+    @property
+    def poses(self) -> np.ndarray:
+        """``(N, 4, 4)`` ``T_world_cam`` of every frame."""
+        return np.stack([e.T_world_cam for e in self.estimates])
+
+    def log(self) -> dict[str, np.ndarray]:
+        """The per-frame log (columns :data:`LOG_COLUMNS`; NaN where the learner did not take
+        the frame)."""
+        n = len(self.estimates)
+        out = {name: np.full(n, math.nan) for name in LOG_COLUMNS}
+        out["frame"] = np.arange(n, dtype=np.float64)
+        out["timestamp_s"] = np.array([e.timestamp_s for e in self.estimates])
+        out["latency_s"] = np.array([e.latency_s for e in self.estimates])
+        out["late_s"] = np.asarray(self.late_s, dtype=np.float64)
+        out["weights_version"] = np.array([e.weights_version for e in self.estimates], float)
+        out["predictor_kept"] = np.array([e.kept for e in self.estimates], float)
+        out["learner_took"] = np.zeros(n)
+        for r in self.reports:
+            if not 0 <= r.index < n:
+                continue
+            i = r.index
+            out["learner_took"][i] = 1.0
+            out["learner_skipped_before"][i] = r.skipped_before
+            out["learner_kept"][i] = float(r.kept)
+            out["learner_adapted"][i] = float(r.adapted)
+            out["learner_seconds"][i] = r.seconds
+            out["learner_waited_s"][i] = r.waited_s
+            out["loss"][i] = r.losses.get("loss", math.nan)
+            out["buffer_size"][i] = r.buffer_size
+            out["published_version"][i] = (
+                math.nan if r.published_version is None else r.published_version
+            )
+        return out
+
+    def metrics(self) -> dict[str, float | int | str | None]:
+        """Summary numbers: latency percentiles, skipped frames, updates, versions."""
+        latency = np.array([e.latency_s for e in self.estimates])
+        adapted = [r for r in self.reports if r.adapted]
+        return {
+            "frames": len(self.estimates),
+            "wall_s": self.wall_s,
+            "latency_p50_s": float(np.percentile(latency, 50)) if latency.size else math.nan,
+            "latency_p95_s": float(np.percentile(latency, 95)) if latency.size else math.nan,
+            "latency_max_s": float(latency.max()) if latency.size else math.nan,
+            "late_frames": int(np.sum(self.late_s > 1e-3)),
+            "learner_frames": len(self.reports),
+            "learner_skipped": self.skipped,
+            "learner_adapted_steps": len(adapted),
+            "learner_updates": self.reports[-1].updates if self.reports else 0,
+            "learner_steps_per_s": len(adapted) / self.wall_s if self.wall_s > 0 else math.nan,
+            "weights_versions_used": len({e.weights_version for e in self.estimates}),
+            "final_weights_version": self.estimates[-1].weights_version if self.estimates else 0,
+            "learner_status": self.learner_status,
+            "learner_error": self.learner_error,
+        }
+
+
+def play(
+    odometry: RealtimeOdometry,
+    frames: Sequence[Frame],
+    *,
+    rate_hz: float | None = None,
+    drain_s: float = 0.0,
+) -> PlaybackResult:
+    """Push ``frames`` into a started ``odometry`` on schedule and collect the estimates.
+
+    Args:
+        odometry: started (``start()``), not yet stopped.
+        frames: the frames in order (loaded beforehand, so reading them does not eat into the
+            schedule; a lazy sequence works too and then counts into ``late_s``).
+        rate_hz: replay rate; ``None``: the recorded timestamps.
+        drain_s: after the last frame, wait up to this long for the learner to finish the frame
+            it holds (its report then appears in the result).
+    """
+    n = len(frames)
+    if rate_hz is not None and not rate_hz > 0:
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    estimates: list[PoseEstimate] = []
+    late = np.zeros(n)
+    start = time.perf_counter()
+    t0: float | None = None
+    for i in range(n):
+        frame = frames[i]
+        if rate_hz is None:
+            if t0 is None:
+                t0 = float(frame.timestamp_s)
+            due = start + float(frame.timestamp_s) - t0
+        else:
+            due = start + i / rate_hz
+        now = time.perf_counter()
+        if now < due:
+            time.sleep(due - now)
+        else:
+            late[i] = now - due
+        estimates.append(odometry.push_frame(frame))
+    wall = time.perf_counter() - start
+    learner = odometry.learner
+    if learner is not None and drain_s > 0:
+        learner.wait_idle(drain_s)
+    return PlaybackResult(
+        estimates=estimates,
+        late_s=late,
+        reports=odometry.learner_reports,
+        skipped=odometry.skipped_frames,
+        wall_s=wall,
+        learner_status=odometry.learner_status,
+        learner_error=odometry.learner_error,
+    )
+
+
+def write_playback(
+    run_dir: str | Path,
+    folder: str,
+    result: PlaybackResult,
+    ground_truth: np.ndarray | None,
+    *,
+    lengths_m: tuple[float, ...] | None = None,
+    extra_metrics: Mapping[str, object] | None = None,
+) -> Path:
+    """Write one sequence of a replay in the layout of ``covio adapt`` (:mod:`covio.runs`):
+    ``trajectory_kitti.txt`` / ``trajectory_tum.txt`` (anchored at the ground truth's first pose
+    when there is one), ``gt_*.txt``, ``log.csv`` (:data:`LOG_COLUMNS`) and ``metrics.json``
+    (:meth:`PlaybackResult.metrics`, KITTI errors, ``extra_metrics``)."""
+    from covio.evaluation.kitti import DEFAULT_LENGTHS_M
+    from covio.evaluation.rundir import write_run_sequence
+    from covio.evaluation.trajectory import Trajectory
+    from covio.runs import errors_of
+
+    estimate = result.poses
+    stamps = np.array([e.timestamp_s for e in result.estimates])
+    gt = None
+    if ground_truth is not None:
+        gt = Trajectory(np.asarray(ground_truth, dtype=np.float64), stamps)
+        estimate = gt.poses[0] @ estimate
+    trajectory = Trajectory(estimate, stamps)
+    lengths = DEFAULT_LENGTHS_M if lengths_m is None else tuple(lengths_m)
+    metrics: dict[str, object] = dict(result.metrics())
+    summary = errors_of(gt, trajectory, lengths)
+    if summary is not None:
+        metrics.update(dataclasses.asdict(summary))
+    metrics["lengths_m"] = list(lengths)
+    metrics.update(extra_metrics or {})
+    write_run_sequence(run_dir, folder, trajectory, gt, "kitti", metrics, result.log())
+    return write_run_sequence(run_dir, folder, trajectory, gt, "tum")

@@ -1,0 +1,156 @@
+"""The real-time predictor: PoseNet only, the latest published pose-decoder weights, every frame.
+
+It never waits for the learner: before each frame it compares the channel's version with its own
+(one shared-memory load) and, when a newer one is published, copies the pose decoder's slice of
+it into its own decoder — between two frames, never during one. The encoders are frozen during
+adaptation, so only the decoder travels.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from covio.batch import image_to_tensor
+from covio.data.frame import Frame
+from covio.data.gating import DistanceGate
+from covio.data.resize import resize_frame
+from covio.geometry import pose_vector_to_matrix
+from covio.models.bundle import Networks
+from covio.realtime.channel import WeightChannel
+
+__all__ = ["PoseEstimate", "Predictor"]
+
+POSE_PREFIX = "pose_decoder."
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """The predictor's answer for one frame.
+
+    Attributes:
+        index: running frame number (0 = the first frame pushed).
+        timestamp_s: the frame's timestamp (seconds, as pushed).
+        pose: ``(4, 4)`` float64 ``T_t_{t−1}``: maps points from the previous frame's camera into
+            this one's (identity for the first frame and for frames the distance gate skips).
+        T_world_cam: ``(4, 4)`` float64 pose of this frame; the first frame is the world origin.
+        weights_version: version of the pose-decoder weights used (0 = the initial ones).
+        kept: the frame passed the predictor's distance gate (``False``: no network pass, no
+            motion assumed).
+        latency_s: wall time from the call to the pose (resize, weight swap, PoseNet).
+    """
+
+    index: int
+    timestamp_s: float
+    pose: np.ndarray
+    T_world_cam: np.ndarray
+    weights_version: int
+    kept: bool
+    latency_s: float
+
+
+class Predictor:
+    """PoseNet on every frame with the latest published weights.
+
+    Args:
+        networks: only ``pose_encoder`` and ``pose_decoder`` are used (kept by reference; the
+            decoder's weights are overwritten by published versions).
+        channel: the weight channel to follow (``None``: fixed weights, version 0).
+        prefix: the pose decoder's key prefix in the channel's layout.
+        min_distance_m: IMU distance gate as in the learner (frames closer than this to the last
+            kept frame get no network pass and an identity motion; 0 disables the gate).
+        device: where PoseNet runs.
+    """
+
+    def __init__(
+        self,
+        networks: Networks,
+        channel: WeightChannel | None = None,
+        *,
+        prefix: str = POSE_PREFIX,
+        min_distance_m: float = 0.2,
+        device: str | torch.device = "cpu",
+    ) -> None:
+        self.device = torch.device(device)
+        self.pose_encoder: nn.Module = networks.pose_encoder.to(self.device).eval()
+        self.pose_decoder: nn.Module = networks.pose_decoder.to(self.device).eval()
+        self.height, self.width = networks.config.height, networks.config.width
+        self.channel = channel
+        self.prefix = prefix
+        self.min_distance_m = float(min_distance_m)
+        self.weights_version = 0
+        self.swaps = 0
+        self._targets: list[tuple[Tensor, int, int]] = []
+        self._flat: np.ndarray | None = None
+        if channel is not None:
+            params = self.pose_decoder.state_dict(keep_vars=True)
+            start, stop = channel.layout.span(prefix)
+            for name, _, a, b in channel.layout.entries():
+                if name.startswith(prefix):
+                    key = name[len(prefix) :]
+                    if key not in params:
+                        raise KeyError(f"channel tensor {name!r} has no match in the pose decoder")
+                    self._targets.append((params[key], a - start, b - start))
+            self._flat = np.empty(stop - start, dtype=np.float32)
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new trajectory (the weights stay)."""
+        self.gate = DistanceGate(self.min_distance_m)
+        self._previous: Tensor | None = None
+        self._T_world_cam = np.eye(4)
+        self.frames = 0
+
+    @torch.no_grad()
+    def refresh_weights(self) -> bool:
+        """Swap in the newest published pose-decoder weights if there are newer ones."""
+        if self.channel is None or self.channel.version <= self.weights_version:
+            return False
+        assert self._flat is not None
+        version, flat = self.channel.read(self.prefix, out=self._flat)
+        source = torch.from_numpy(flat)
+        for target, a, b in self._targets:
+            target.copy_(source[a:b].view_as(target))
+        self.weights_version = version
+        self.swaps += 1
+        return True
+
+    @torch.no_grad()
+    def relative_pose(self, earlier: Tensor, later: Tensor) -> np.ndarray:
+        """``(3, H, W)`` images in ``[0, 1]`` at network resolution → ``(4, 4)`` float64
+        ``T_later_earlier``."""
+        pair = torch.cat([earlier, later], 0)[None].to(self.device)
+        axis_angle, translation = self.pose_decoder(self.pose_encoder(pair)[-1])
+        T = pose_vector_to_matrix(axis_angle[:, 0].double(), translation[:, 0].double())[0]
+        return T.cpu().numpy()
+
+    def predict(self, frame: Frame) -> PoseEstimate:
+        """The pose of ``frame`` relative to the previous one (frames in temporal order)."""
+        start = time.perf_counter()
+        self.refresh_weights()
+        index = self.frames
+        self.frames += 1
+        decision = self.gate.offer(frame)
+        pose = np.eye(4)
+        if decision.keep:
+            small = resize_frame(frame, self.height, self.width)
+            current = image_to_tensor(np.ascontiguousarray(small.image))
+            if self._previous is not None:
+                pose = self.relative_pose(self._previous, current)
+                if not np.all(np.isfinite(pose)):
+                    pose = np.eye(4)
+            self._previous = current
+            self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)
+        return PoseEstimate(
+            index=index,
+            timestamp_s=float(frame.timestamp_s),
+            pose=pose,
+            T_world_cam=self._T_world_cam.copy(),
+            weights_version=self.weights_version,
+            kept=decision.keep,
+            latency_s=time.perf_counter() - start,
+        )

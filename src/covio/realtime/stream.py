@@ -1,0 +1,239 @@
+"""The stream API: asynchronous CoVIO behind ``push`` / ``get``, for a ROS node or camera driver.
+
+>>> odo = RealtimeOdometry("checkpoint/", intrinsics=K)          # doctest: +SKIP
+>>> with odo:                                                     # doctest: +SKIP
+...     estimate = odo.push(image, timestamp_s, imu)              # pose of this frame, now
+...     estimate = odo.get()                                      # or from another thread
+
+``push`` runs the predictor in the caller's thread (resize once, weight swap if a newer version
+is published, PoseNet) and hands the frame to the learner's mailbox without waiting; the
+learner runs in its own process. ``get`` returns the estimates in push order.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import shutil
+import tempfile
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from covio.data.frame import Frame, Imu
+from covio.data.resize import resize_frame
+from covio.models.bundle import Networks
+from covio.realtime.channel import WeightChannel, WeightLayout
+from covio.realtime.learner import (
+    LearnerProcess,
+    LearnerReport,
+    LearnerSettings,
+    load_networks,
+    save_networks,
+)
+from covio.realtime.predictor import PoseEstimate, Predictor
+
+__all__ = ["RealtimeConfig", "RealtimeOdometry"]
+
+log = logging.getLogger("covio.realtime")
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    """Settings of the asynchronous variant.
+
+    Attributes:
+        learner: the learner process's settings (online config, ``K``, threads, ...).
+        adapt: run the learner (``False``: predictor only, the source model).
+        publish_parts: networks whose weights the learner publishes; the predictor reads
+            ``pose_decoder``, a restarted learner continues from all of them.
+        predictor_min_distance_m: the predictor's distance gate (``None``: the learner's
+            ``min_distance_m``; 0: a network pass for every frame).
+        max_pending_estimates: estimates kept for :meth:`RealtimeOdometry.get` (oldest dropped).
+    """
+
+    learner: LearnerSettings = field(default_factory=LearnerSettings)
+    adapt: bool = True
+    publish_parts: tuple[str, ...] = ("pose_decoder", "depth_decoder")
+    predictor_min_distance_m: float | None = None
+    max_pending_estimates: int = 1000
+
+    def __post_init__(self) -> None:
+        if "pose_decoder" not in self.publish_parts:
+            raise ValueError("publish_parts must include 'pose_decoder' (the predictor needs it)")
+        unknown = set(self.publish_parts) - set(Networks.PARTS)
+        if unknown:
+            raise ValueError(f"publish_parts: unknown {sorted(unknown)}; parts: {Networks.PARTS}")
+
+
+class RealtimeOdometry:
+    """Predictor in this process, learner in a child process, weights through shared memory.
+
+    Args:
+        networks: the starting networks, or a checkpoint directory (any supported format).
+        config: see :class:`RealtimeConfig`.
+        intrinsics: ``(3, 3)`` pixels, for images as pushed, used when :meth:`push` gets none.
+    """
+
+    def __init__(
+        self,
+        networks: Networks | str | Path,
+        config: RealtimeConfig = RealtimeConfig(),
+        intrinsics: np.ndarray | None = None,
+    ) -> None:
+        self.config = config
+        self._tmpdir: Path | None = None
+        if isinstance(networks, Networks):
+            self._source: str | Path | None = None
+            self.networks = networks
+        else:
+            self._source = Path(networks)
+            self.networks = load_networks(networks)
+        self.height, self.width = self.networks.config.height, self.networks.config.width
+        self.intrinsics = None if intrinsics is None else np.asarray(intrinsics, dtype=np.float64)
+        self.channel: WeightChannel | None = None
+        self.predictor: Predictor | None = None
+        self.learner: LearnerProcess | None = None
+        self._estimates: collections.deque[PoseEstimate] = collections.deque(
+            maxlen=config.max_pending_estimates
+        )
+        self._cond = threading.Condition()
+        self._reported_death = False
+
+    # ------------------------------------------------------------------ life cycle
+    def start(self, state_path: str | Path | None = None) -> RealtimeOdometry:
+        """Create the weight channel and the predictor, spawn the learner (waits until loaded).
+
+        ``state_path``: a learner state saved by :meth:`stop` (``save_to``) to continue from
+        (optimiser, replay buffer; its decoders replace the networks').
+        """
+        if self.channel is not None:
+            raise RuntimeError("already started")
+        state = self.networks.state_dict()
+        prefixes = tuple(f"{part}." for part in self.config.publish_parts)
+        decoders = {k: v for k, v in state.items() if k.startswith(prefixes)}
+        self.channel = WeightChannel.create(WeightLayout.from_state_dict(decoders), decoders)
+        min_distance = self.config.predictor_min_distance_m
+        if min_distance is None:
+            min_distance = self.config.learner.online.min_distance_m
+        self.predictor = Predictor(self.networks, self.channel, min_distance_m=min_distance)
+        if self.config.adapt:
+            source = self._source
+            if source is None:
+                self._tmpdir = Path(tempfile.mkdtemp(prefix="covio-realtime-"))
+                source = save_networks(self.networks, self._tmpdir / "networks.pt")
+            self.learner = LearnerProcess(source, self.channel, self.config.learner)
+            try:
+                self.learner.start(state_path)
+            except BaseException:
+                self.stop()
+                raise
+        return self
+
+    def stop(self, timeout_s: float = 10.0, save_to: str | Path | None = None) -> None:
+        """Stop the learner (its state and buffer into ``save_to`` when given), release the
+        shared memory and temporary files. Idempotent; the predictor's weights stay usable."""
+        if self.learner is not None:
+            self.learner.stop(timeout_s, save_to=save_to)
+        if self.predictor is not None:
+            self.predictor.channel = None  # keep the last weights, drop the block
+        if self.channel is not None:
+            # The networks keep the last published decoders (e.g. to save them).
+            _, published = self.channel.read_state()
+            self.networks.load_state_dict(published, strict=False)
+            self.channel.close()
+            self.channel = None
+        if self._tmpdir is not None:
+            shutil.rmtree(self._tmpdir, ignore_errors=True)
+            self._tmpdir = None
+
+    def __enter__(self) -> RealtimeOdometry:
+        if self.channel is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def restart_learner(self) -> None:
+        """Start a new learner after a crash, from the last published weights."""
+        if self.learner is None:
+            raise RuntimeError("no learner (not started, or adapt=False)")
+        self.learner.restart()
+        self._reported_death = False
+
+    @property
+    def learner_status(self) -> str:
+        """``"running"``, ``"starting"``, ``"dead"``, ``"stopped"`` or ``"disabled"``."""
+        return "disabled" if self.learner is None else self.learner.status
+
+    @property
+    def learner_error(self) -> str | None:
+        """The last learner failure (traceback, or how it exited), if any."""
+        if self.learner is None or not self.learner.errors:
+            return None
+        return self.learner.errors[-1]
+
+    @property
+    def weights_version(self) -> int:
+        return 0 if self.predictor is None else self.predictor.weights_version
+
+    @property
+    def learner_reports(self) -> list[LearnerReport]:
+        return [] if self.learner is None else list(self.learner.reports)
+
+    @property
+    def skipped_frames(self) -> int:
+        """Frames the learner never saw (replaced in its mailbox by a newer one)."""
+        return 0 if self.learner is None else self.learner.skipped
+
+    # ------------------------------------------------------------------ frames
+    def push(
+        self,
+        image: np.ndarray,
+        timestamp_s: float,
+        imu: Imu,
+        intrinsics: np.ndarray | None = None,
+    ) -> PoseEstimate:
+        """One camera frame: ``image`` ``(H, W, 3)`` uint8 RGB, its time (s), the IMU samples
+        since the previous frame, ``intrinsics`` ``(3, 3)`` for this image (default: the
+        constructor's). Returns the estimate (also queued for :meth:`get`)."""
+        K = self.intrinsics if intrinsics is None else intrinsics
+        if K is None:
+            raise ValueError("push: no intrinsics (give them here or to the constructor)")
+        return self.push_frame(Frame(np.asarray(image), float(timestamp_s), K, imu))
+
+    def push_frame(self, frame: Frame) -> PoseEstimate:
+        """:meth:`push` for a :class:`Frame` (ground truth, if any, is ignored)."""
+        if self.predictor is None:
+            raise RuntimeError("push before start()")
+        small = resize_frame(
+            Frame(frame.image, frame.timestamp_s, frame.intrinsics, frame.imu),
+            self.height,
+            self.width,
+        )
+        estimate = self.predictor.predict(small)
+        if self.learner is not None:
+            self.learner.offer(small, estimate.index)
+            if self.learner.status == "dead" and not self._reported_death:
+                self._reported_death = True
+                log.error(
+                    "covio learner died (exit code %s); predicting on weights version %d: %s",
+                    self.learner.exitcode,
+                    estimate.weights_version,
+                    self.learner_error,
+                )
+        with self._cond:
+            self._estimates.append(estimate)
+            self._cond.notify_all()
+        return estimate
+
+    def get(self, timeout_s: float | None = 0.0) -> PoseEstimate | None:
+        """The oldest estimate not yet taken; waits up to ``timeout_s`` (``None``: forever)
+        for one, then returns ``None``."""
+        with self._cond:
+            if not self._estimates and timeout_s != 0.0:
+                self._cond.wait_for(lambda: bool(self._estimates), timeout_s)
+            return self._estimates.popleft() if self._estimates else None

@@ -1,0 +1,313 @@
+"""Asynchronous CoVIO: weight channel, predictor, learner process life cycle, stream API."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import multiprocessing as mp
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from covio.data.frame import Frame, Imu
+from covio.data.gating import DistanceGate, imu_distance_m
+from covio.models.bundle import ModelConfig, Networks
+from covio.online import OnlineConfig
+from covio.realtime import (
+    LearnerSettings,
+    Predictor,
+    RealtimeConfig,
+    RealtimeOdometry,
+    WeightChannel,
+    WeightLayout,
+    merge_imu,
+)
+from covio.realtime.learner import LearnerProcess
+from covio.realtime.playback import play
+
+H, W = 64, 192
+
+
+@pytest.fixture(scope="module")
+def nets() -> Networks:
+    torch.manual_seed(0)
+    return Networks(ModelConfig(height=H, width=W)).eval()
+
+
+def _frames(n: int, speed_mps: float = 5.0, rate_hz: float = 10.0, seed: int = 0) -> list[Frame]:
+    """Random images with IMU at 100 Hz (constant speed)."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[100.0, 0, W / 2], [0, 100.0, H / 2], [0, 0, 1]])
+    frames = []
+    for i in range(n):
+        t = i / rate_hz
+        ts = t - np.arange(10)[::-1] / 100.0 if i else np.array([0.0])
+        image = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
+        frames.append(Frame(image, t, K, Imu(ts, np.full(ts.size, speed_mps))))
+    return frames
+
+
+def _pid_exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie still answers kill(0); it is gone for every practical purpose once reaped.
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+# ---------------------------------------------------------------------- channel
+def test_layout_covers_floating_tensors_and_prefix_spans(nets: Networks) -> None:
+    state = nets.state_dict()
+    layout = WeightLayout.from_state_dict(state)
+    floats = [k for k, v in state.items() if v.is_floating_point()]
+    assert list(layout.names) == floats
+    assert layout.size == sum(state[k].numel() for k in floats)
+    start, stop = layout.span("pose_decoder.")
+    assert stop - start == sum(p.numel() for p in nets.pose_decoder.state_dict().values())
+
+
+def test_publish_and_read_round_trip(nets: Networks) -> None:
+    decoder = {f"pose_decoder.{k}": v for k, v in nets.pose_decoder.state_dict().items()}
+    with WeightChannel.from_state_dict(decoder) as channel:
+        version, state = channel.read_state()
+        assert version == 0
+        assert all(torch.equal(state[k], v) for k, v in decoder.items())
+        changed = {k: v + 1 for k, v in decoder.items()}
+        assert channel.publish(changed, checksum=True) == 1
+        version, state = channel.read_state("pose_decoder.pose_2")
+        assert version == 1 and set(state) == {
+            "pose_decoder.pose_2.weight",
+            "pose_decoder.pose_2.bias",
+        }
+        assert torch.equal(state["pose_decoder.pose_2.bias"], changed["pose_decoder.pose_2.bias"])
+        assert channel.read(verify=True)[0] == 1
+        name = channel.spec.name
+    assert not Path(f"/dev/shm/{name}").exists()
+
+
+def _writer(spec: object, seconds: float, done: object) -> None:
+    """Publish ``[v, v, ..., v]`` as version ``v`` at full speed."""
+    channel = WeightChannel.attach(spec)  # type: ignore[arg-type]
+    values = np.empty(channel.layout.size, dtype=np.float32)
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        values.fill(channel.version + 1)
+        channel.publish_flat(values)
+    channel.close()
+    done.set()  # type: ignore[attr-defined]
+
+
+@pytest.mark.slow
+def test_no_torn_read_under_full_speed_writer() -> None:
+    size = 1 << 18  # 1 MiB per slot: a copy takes about as long as a publication
+    layout = WeightLayout(("w",), ((size,),), (0,), size)
+    channel = WeightChannel.create(layout, {"w": torch.zeros(size)})
+    ctx = mp.get_context("spawn")
+    done = ctx.Event()
+    writer = ctx.Process(target=_writer, args=(channel.spec, 3.0, done), daemon=True)
+    writer.start()
+    try:
+        while channel.version == 0 and writer.is_alive():
+            time.sleep(0.001)
+        reads, versions = 0, []
+        out = np.empty(size, dtype=np.float32)
+        while not done.is_set():
+            version, values = channel.read(out=out)
+            # Internally consistent: every value written by the same publication.
+            assert values[0] == values[-1] == version and np.all(values == version), version
+            versions.append(version)
+            reads += 1
+    finally:
+        writer.join(10)
+        channel.close()
+    assert writer.exitcode == 0
+    assert reads >= 1000, reads
+    assert np.all(np.diff(versions) >= 0)  # never goes back
+    assert len(set(versions)) > 100  # the writer really published under the readers' feet
+
+
+# ---------------------------------------------------------------------- predictor, gating
+def test_predictor_swaps_in_published_weights_between_frames(nets: Networks) -> None:
+    torch.manual_seed(1)
+    other = Networks(ModelConfig(height=H, width=W)).eval()
+    other.pose_encoder.load_state_dict(nets.pose_encoder.state_dict())
+    decoder = {f"pose_decoder.{k}": v.clone() for k, v in nets.pose_decoder.state_dict().items()}
+    frames = _frames(3)
+    with WeightChannel.from_state_dict(decoder) as channel:
+        copy = Networks(nets.config)
+        copy.load_state_dict(nets.state_dict())
+        predictor = Predictor(copy, channel, min_distance_m=0.0)
+        first = [predictor.predict(f) for f in frames[:2]]
+        assert [e.weights_version for e in first] == [0, 0]
+        channel.publish(
+            {f"pose_decoder.{k}": v for k, v in other.pose_decoder.state_dict().items()}
+        )
+        third = predictor.predict(frames[2])
+    assert third.weights_version == 1 and predictor.swaps == 1
+    from covio.batch import image_to_tensor
+    from covio.geometry import pose_vector_to_matrix
+
+    with torch.no_grad():
+        aa, t = other.pose(
+            image_to_tensor(frames[1].image)[None], image_to_tensor(frames[2].image)[None]
+        )
+    expected = pose_vector_to_matrix(aa.double(), t.double())[0].numpy()
+    np.testing.assert_allclose(third.pose, expected, atol=1e-6)
+    assert np.allclose(first[0].pose, np.eye(4))
+
+
+def test_merged_imu_of_skipped_frames_keeps_the_gate_distance() -> None:
+    frames = _frames(12)
+    # Varying speed, so that the integral depends on every sample.
+    frames = [
+        Frame(
+            f.image,
+            f.timestamp_s,
+            f.intrinsics,
+            Imu(f.imu.timestamps_s, 1.0 + np.sin(3.0 * f.imu.timestamps_s) ** 2),
+        )
+        for f in frames
+    ]
+    per_frame = [imu_distance_m(a, b) for a, b in itertools.pairwise(frames)]
+    # The learner sees frames 0, 5 and 11 only, with the IMU of the ones between merged in.
+    taken = [frames[0]]
+    for group in ([1, 2, 3, 4, 5], [6, 7, 8, 9, 10, 11]):
+        imu = frames[group[0]].imu
+        for i in group[1:]:
+            imu = merge_imu(imu, frames[i].imu)
+        last = frames[group[-1]]
+        taken.append(Frame(last.image, last.timestamp_s, last.intrinsics, imu))
+    gate = DistanceGate(0.2)
+    decisions = [gate.offer(f) for f in taken]
+    assert decisions[1].distance_m == pytest.approx(sum(per_frame[:5]), rel=1e-9)
+    assert decisions[2].distance_m == pytest.approx(sum(per_frame[5:]), rel=1e-9)
+
+
+# ---------------------------------------------------------------------- learner process
+@pytest.mark.slow
+def test_learner_skips_publishes_every_k_survives_crash_and_leaves_no_process(
+    nets: Networks,
+) -> None:
+    k = 2
+    settings = LearnerSettings(
+        online=OnlineConfig(update_cycles=1, batch_size=2, min_distance_m=0.2),
+        publish_every=k,
+        extra_delay_s=0.4,  # slowed down: about 4 frames arrive during each step at 10 Hz
+    )
+    config = RealtimeConfig(learner=settings)
+    frames = _frames(40)
+    odometry = RealtimeOdometry(nets, config).start()
+    learner = odometry.learner
+    assert learner is not None and learner.status == "running"
+    shm_name = odometry.channel.spec.name  # type: ignore[union-attr]
+    first_pid = learner.pid
+    try:
+        result = play(odometry, frames[:25], rate_hz=10.0, drain_s=10.0)
+        # Every frame gets a pose, in order, through get() too.
+        assert len(result.estimates) == 25
+        got = [odometry.get() for _ in range(25)]
+        assert [e.index for e in got if e is not None] == list(range(25))
+        assert odometry.get() is None
+        assert all(np.isfinite(e.pose).all() for e in result.estimates)
+        # Slowed down, the learner skips: it took far fewer frames than were pushed.
+        reports = result.reports
+        assert result.skipped > 0 and len(reports) + result.skipped >= 24
+        assert sum(r.skipped_before for r in reports) <= result.skipped
+        assert any(r.skipped_before > 0 for r in reports)
+        # Skipped frames' IMU counts: a taken frame after skips carries their distance.
+        after_skip = [r for r in reports if r.skipped_before > 0 and r.distance_m > 0]
+        assert after_skip and all(
+            r.distance_m == pytest.approx(0.5 * (r.skipped_before + 1), rel=1e-6)
+            for r in after_skip
+        )
+        # Publication every K adapted steps, and the predictor follows.
+        adapted = [r for r in reports if r.adapted]
+        assert len(adapted) >= 2 * k
+        for r in adapted:
+            expected = r.adapted_steps // k if r.adapted_steps % k == 0 else None
+            assert r.published_version == expected
+        published = max(r.published_version or 0 for r in reports)
+        last = odometry.push_frame(frames[25])
+        assert last.weights_version == published
+        versions = [e.weights_version for e in result.estimates]
+        assert np.all(np.diff(versions) >= 0) and versions[-1] >= 1
+
+        # Crash: the learner dies, it is reported, the predictor keeps going on the last weights.
+        assert first_pid is not None
+        os.kill(first_pid, 9)
+        deadline = time.monotonic() + 10
+        while learner.status != "dead" and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert learner.status == "dead" and odometry.learner_error
+        for f in frames[26:30]:
+            estimate = odometry.push_frame(f)
+            assert estimate.weights_version == published and np.isfinite(estimate.pose).all()
+        # Restart: a new process, from the last published weights, publishing further.
+        odometry.restart_learner()
+        assert learner.status == "running" and learner.pid != first_pid
+        play(odometry, frames[30:40], rate_hz=10.0, drain_s=10.0)
+        assert odometry.push_frame(frames[39]).weights_version > published
+    finally:
+        pids = [p for p in (first_pid, learner.pid) if p is not None]
+        odometry.stop()
+    assert learner.status == "stopped"
+    assert not mp.active_children()
+    assert not any(_pid_exists(p) for p in pids)
+    assert not Path(f"/dev/shm/{shm_name}").exists()
+
+
+@pytest.mark.slow
+def test_learner_that_cannot_start_is_reported_and_leaves_no_process(tmp_path: Path) -> None:
+    bad = tmp_path / "not-networks.pt"
+    bad.write_bytes(b"not a torch file")
+    decoder = {"pose_decoder.w": torch.zeros(4)}
+    with WeightChannel.from_state_dict(decoder) as channel:
+        learner = LearnerProcess(bad, channel, LearnerSettings(start_timeout_s=60))
+        with pytest.raises(RuntimeError, match="failed to start"):
+            learner.start()
+    assert learner.status == "dead" and learner.errors
+    assert learner.exitcode not in (None, 0)
+    assert not mp.active_children()
+
+
+# ---------------------------------------------------------------------- covio run --async
+@pytest.mark.slow
+def test_covio_run_async_writes_the_adapt_layout_plus_latency(
+    nets: Networks, tmp_path: Path
+) -> None:
+    from covio.cli import main
+    from covio.evaluation.rundir import read_log
+    from covio.models.checkpoint import save_checkpoint
+
+    save_checkpoint(nets, tmp_path / "ckpt")
+    argv = ["run", "--async", "--rate", "10", "--checkpoint", str(tmp_path / "ckpt")]
+    argv += ["--run", str(tmp_path / "run"), "--cycles", "1", "--batch-size", "2"]
+    argv += ["--lengths", "5,10", "--learner-delay", "0.3", "synth:sunny_city:frames=16"]
+    assert main(argv) == 0
+    (folder,) = [p for p in (tmp_path / "run").iterdir() if p.is_dir()]
+    for name in (
+        "trajectory_kitti.txt",
+        "trajectory_tum.txt",
+        "gt_kitti.txt",
+        "learner.pt",
+        "weights/covio.json",
+    ):
+        assert (folder / name).is_file(), name
+    assert (folder / "buffer").is_dir()
+    log = read_log(folder / "log.csv")
+    assert len(log["frame"]) == 16 and np.all(log["latency_s"] > 0)
+    took = log["learner_took"] == 1
+    assert took.sum() < 16 and np.nansum(log["learner_skipped_before"]) > 0
+    assert np.all(np.diff(log["weights_version"]) >= 0)
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["learner_skipped"] == 16 - took.sum() and "t_err_percent" in metrics
+    assert not mp.active_children()
