@@ -128,3 +128,17 @@ def test_cli_evaluate_a_pair(tmp_path: Path, capsys: pytest.CaptureFixture[str])
         == 1
     )
     assert "short.txt, line 201: has 200 poses" in capsys.readouterr().err
+
+
+def test_run_sequence_with_both_formats_reads_kitti(tmp_path) -> None:
+    from covio.evaluation.rundir import find_run_sequences
+
+    seq = tmp_path / "00_a"
+    seq.mkdir()
+    for name in ("trajectory_kitti.txt", "gt_kitti.txt", "trajectory_tum.txt", "gt_tum.txt"):
+        (seq / name).write_text("")
+    (found,) = find_run_sequences(tmp_path)
+    assert found.format == "kitti" and found.ground_truth == seq / "gt_kitti.txt"
+    (seq / "gt_kitti.txt").unlink()
+    (found,) = find_run_sequences(tmp_path)
+    assert found.format == "tum"

@@ -16,7 +16,8 @@ A learner (``covio adapt``) writes, for each sequence it ran on, one folder::
                                 column ``frame`` required, ``loss`` and ``buffer_size`` plotted,
                                 other numeric columns ignored
 
-A folder counts as a sequence when it holds one of the two estimate files. The poses of each
+A folder counts as a sequence when it holds one of the two estimate files; where it holds
+both, the one with a ground truth beside it is read, KITTI first. The poses of each
 frame are ``T_world_cam``; the estimate and ground truth have one pose per frame (KITTI) or are
 associated by timestamp (TUM). :func:`write_run_sequence` writes this layout.
 """
@@ -86,12 +87,10 @@ def find_run_sequences(run_dir: str | Path) -> list[RunSequence]:
         present = [f for f in FORMATS if (directory / estimate_file(f)).is_file()]
         if not present:
             continue
-        if len(present) > 1:
-            raise EvaluationError(
-                f"holds estimates in more than one format ({', '.join(present)}); keep one",
-                source=directory,
-            )
-        format = present[0]
+        # A learner writes both formats (KITTI for the devkit, TUM for evo and other tools);
+        # the evaluation reads the one with a ground truth beside it, KITTI first.
+        with_gt = [f for f in present if (directory / ground_truth_file(f)).is_file()]
+        format = (with_gt or present)[0]
 
         def optional(name: str, directory: Path = directory) -> Path | None:
             return directory / name if (directory / name).is_file() else None
