@@ -103,7 +103,10 @@ def ssim_dissimilarity(x: Tensor, y: Tensor) -> Tensor:
     _check("y", y, str(tuple(x.shape)), y.shape == x.shape)
     c = x.shape[1]
     stacked = torch.cat([x, y, x * x, y * y, x * y], 1)
-    pooled = F.avg_pool2d(F.pad(stacked, (1, 1, 1, 1), mode="reflect"), 3, 1)
+    # 3×3 box mean as a depthwise convolution: equal to avg_pool2d(3, stride 1) up to float
+    # rounding and several times faster on the CPU, forward and backward.
+    box = torch.full((5 * c, 1, 3, 3), 1.0 / 9.0, dtype=stacked.dtype, device=stacked.device)
+    pooled = F.conv2d(F.pad(stacked, (1, 1, 1, 1), mode="reflect"), box, groups=5 * c)
     mu_x, mu_y, xx, yy, xy = pooled.split(c, 1)
     mu_xy = mu_x * mu_y
     mu_x2, mu_y2 = mu_x * mu_x, mu_y * mu_y

@@ -15,7 +15,18 @@ from covio import __version__
 from covio.data.frame import DataError
 
 # Module names under covio.cli, in the order they appear in `covio --help`.
-SUBCOMMANDS = ["synth", "demo", "evaluate", "report", "checkpoint", "infer", "pretrain", "data"]
+SUBCOMMANDS = [
+    "synth",
+    "demo",
+    "evaluate",
+    "report",
+    "checkpoint",
+    "infer",
+    "pretrain",
+    "adapt",
+    "run",
+    "data",
+]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -78,6 +78,12 @@ class DistanceGate:
         """The carried-over distance (for saving a run's progress)."""
         return {"since_kept_m": self._since_kept_m}
 
+    def restore(self, previous: Frame, since_kept_m: float) -> None:
+        """Continue a saved run: ``previous`` is the last frame offered before the save and
+        ``since_kept_m`` the carried-over distance from :meth:`state`."""
+        self._previous = previous
+        self._since_kept_m = float(since_kept_m)
+
 
 def gate_sequence(
     frames: Iterable[Frame], min_distance_m: float = 0.2

@@ -1,0 +1,732 @@
+"""The per-frame online continual learner of CoVIO (synchronous).
+
+For every incoming frame, :meth:`Learner.step` does the paper's steps:
+
+1. **Gate.** Only frames at least ``min_distance_m`` (0.2 m) from the last kept frame by the
+   IMU are used (:class:`covio.data.gating.DistanceGate`, distance of skipped frames carried
+   over). A kept frame is resized to network resolution once.
+2. **Triplet.** The last three kept frames ``(t−2, t−1, t)`` with their IMU distances.
+3. **Replay-buffer update.** The feature of the triplet (the last DepthNet-encoder map of the
+   un-augmented centre image, global-average-pooled, L2-normalised) is offered to the
+   :class:`~covio.replay.ReplayBuffer`.
+4. **Batch.** The current triplet (not augmented) and ``b − 1`` replay samples drawn uniformly
+   without replacement (never the current one), colour-jittered per sample
+   (:func:`covio.batch.jitter_colours`); the losses compare against the un-jittered images.
+5. **Update cycles.** ``c`` times: forward, full self-supervised loss
+   (:func:`covio.losses.self_supervised_loss`), backward, one Adam step. Only the decoders
+   learn: both encoders and every batch-norm parameter are frozen and batch norm is in eval
+   mode. One Adam optimiser (lr 1e-4) lives across frames and sequences.
+6. **Output.** The pose ``T_t_{t−1}`` (maps points from camera ``t−1`` into camera ``t``) and
+   the trajectory extended by it.
+
+Which forward pass gives the output pose (``OnlineConfig.pose_from``):
+
+* ``"last_cycle"`` (default, the reference implementation's choice): the pose of the current
+  pair computed in the last cycle's forward pass, *before* that cycle's optimiser step — so it
+  has seen ``c − 1`` updates on this frame.
+* ``"after_update"``: a fresh PoseNet forward after the last update (all ``c`` updates; one
+  pose-decoder pass more).
+
+Optimised path (default): since the encoders are frozen, their features of the batch are
+computed once per frame and the decoders alone run in every cycle; the loss terms that do not
+depend on the networks (identity reprojection with its tie noise, target pyramid, rays) are
+computed once per frame (:func:`covio.losses.prepare_loss_context`); replay images are kept
+decoded at network resolution by the buffer. ``OnlineConfig(straightforward=True)`` recomputes
+everything in every cycle (full networks, loss context) and gives the same numbers — the test
+suite checks that, ``benchmarks/online.py`` measures the speed-up. The tie noise of the
+identity losses is one draw per frame in both paths.
+
+Modes of the same engine: only-source (``adapt=False``: PoseNet only, nothing learns),
+no-replay (``batch_size=1``: the buffer is not used), and any buffer size / policy
+(``"diversity"``, ``"fifo"``, ``"reservoir"``) / diversity test / ``b`` / ``c`` / ``θ``.
+
+Skipped frames (closer than ``min_distance_m``) get no network pass; their pose in the
+trajectory is the last kept frame's (the vehicle moved less than ``min_distance_m``), and the
+next kept frame's motion is measured from that kept frame.
+
+A non-finite loss or gradient skips that update (weights and optimiser state unchanged) and is
+counted in :attr:`StepResult.nonfinite_updates`. Masks of dynamic objects are not used online
+(replay samples do not store them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from covio.batch import TripletBatch, image_to_tensor, jitter_colours
+from covio.data.frame import Frame
+from covio.data.gating import DistanceGate
+from covio.data.resize import resize_frame
+from covio.geometry import pose_vector_to_matrix
+from covio.losses import LossConfig, LossTerms, prepare_loss_context, self_supervised_loss
+from covio.models.bundle import ModelConfig, Networks
+from covio.replay import Policy, ReplayBuffer, ReplaySample
+
+__all__ = [
+    "Learner",
+    "OnlineConfig",
+    "StepResult",
+    "buffer_feature",
+    "freeze_for_adaptation",
+    "loss_config_for",
+    "run_sequence",
+]
+
+PoseFrom = Literal["last_cycle", "after_update"]
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """Settings of the online learner (defaults: the paper's CoVIO).
+
+    Attributes:
+        adapt: learn online; ``False`` is the only-source baseline (PoseNet only).
+        batch_size: ``b``, the current triplet plus ``b − 1`` replay samples; 1 = no replay.
+        update_cycles: ``c``, optimiser steps per kept frame.
+        learning_rate: Adam learning rate of the decoders.
+        min_distance_m: IMU distance gate between kept frames, metres.
+        buffer_size: replay buffer capacity ``N`` (``None``: unlimited).
+        threshold: diversity threshold ``θ`` on the cosine similarity.
+        policy: eviction policy of the buffer (``"diversity"``, ``"fifo"``, ``"reservoir"``).
+        use_diversity_test: apply the threshold test before admitting a triplet.
+        max_buffer_bytes: optional storage budget of the buffer (compressed images).
+        jitter_replay: colour-jitter the replay samples (per sample).
+        pose_from: which forward pass gives the output pose (see the module docstring).
+        straightforward: recompute everything in every cycle (reference path, for tests and
+            benchmarks; same results, slower).
+        seed: seeds the jitter, the tie noise and the buffer's sampling.
+        loss: loss weights and settings (scales and depth range must match the networks).
+    """
+
+    adapt: bool = True
+    batch_size: int = 3
+    update_cycles: int = 5
+    learning_rate: float = 1e-4
+    min_distance_m: float = 0.2
+    buffer_size: int | None = 100
+    threshold: float = 0.95
+    policy: Policy = "diversity"
+    use_diversity_test: bool = True
+    max_buffer_bytes: int | None = None
+    jitter_replay: bool = True
+    pose_from: PoseFrom = "last_cycle"
+    straightforward: bool = False
+    seed: int = 0
+    loss: LossConfig = field(default_factory=LossConfig)
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.update_cycles < 0:
+            raise ValueError(f"update_cycles must be >= 0, got {self.update_cycles}")
+        if self.pose_from not in ("last_cycle", "after_update"):
+            raise ValueError(
+                f"pose_from: expected 'last_cycle' or 'after_update', got {self.pose_from!r}"
+            )
+
+    @property
+    def uses_replay(self) -> bool:
+        return self.adapt and self.batch_size > 1
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["loss"]["scales"] = list(self.loss.scales)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> OnlineConfig:
+        data = dict(data)
+        loss = dict(data.pop("loss", {}))
+        if "scales" in loss:
+            loss["scales"] = tuple(loss["scales"])
+        return cls(**data, loss=LossConfig(**loss))
+
+    def make_buffer(self) -> ReplayBuffer:
+        """An empty replay buffer with this configuration's settings (in memory)."""
+        return ReplayBuffer(
+            self.buffer_size,
+            self.threshold,
+            policy=self.policy,
+            use_diversity_test=self.use_diversity_test,
+            max_bytes=self.max_buffer_bytes,
+            seed=self.seed,
+        )
+
+
+@dataclass
+class StepResult:
+    """What :meth:`Learner.step` did with one frame.
+
+    Attributes:
+        index: the frame's index in its sequence.
+        kept: passed the distance gate (``False``: skipped, nothing else ran).
+        distance_m: IMU distance from the last kept frame (carried over while skipping).
+        pose: ``(4, 4)`` ``T_t_{t−1}`` from the previous kept frame to this one (identity for the
+            first frame and for skipped frames).
+        T_world_cam: ``(4, 4)`` the trajectory's pose of this frame (the first frame is the
+            world origin).
+        adapted: update cycles ran on this frame (a full triplet was available).
+        losses: of the last cycle's forward pass: ``loss``, ``photometric``, ``smoothness``,
+            ``velocity`` (current triplet's velocity term) — empty when not adapted.
+        first_loss: total loss of the first cycle (NaN when not adapted).
+        seconds: wall time per phase: ``total``, ``prepare`` (resize, tensors), ``buffer``
+            (feature + buffer update + draw), ``encode`` (frozen encoders), ``cycles``.
+        buffer_size: samples in the replay buffer after this step.
+        added: the current triplet entered the buffer.
+        evicted: keys removed from the buffer by this step.
+        replay_samples: replay samples in the batch; ``replay_short``: fewer than ``b − 1``
+            were available.
+        nonfinite_updates: cycles whose update was skipped for a non-finite loss/gradient.
+        key: the triplet's buffer key (``"<sequence>/<frame index>"``), or ``None``.
+    """
+
+    index: int
+    kept: bool
+    distance_m: float
+    pose: np.ndarray
+    T_world_cam: np.ndarray
+    adapted: bool = False
+    losses: dict[str, float] = field(default_factory=dict)
+    first_loss: float = math.nan
+    seconds: dict[str, float] = field(default_factory=dict)
+    buffer_size: int = 0
+    added: bool = False
+    evicted: list[str] = field(default_factory=list)
+    replay_samples: int = 0
+    replay_short: bool = False
+    nonfinite_updates: int = 0
+    key: str | None = None
+
+    LOG_COLUMNS = (
+        "frame",
+        "kept",
+        "adapted",
+        "distance_m",
+        "loss",
+        "first_loss",
+        "photometric",
+        "smoothness",
+        "velocity",
+        "seconds",
+        "seconds_buffer",
+        "seconds_encode",
+        "seconds_cycles",
+        "buffer_size",
+        "added",
+        "evicted",
+        "replay_samples",
+        "replay_short",
+        "nonfinite_updates",
+    )
+
+    def log_row(self) -> dict[str, float]:
+        """One row of the per-frame CSV log (numbers only; ``evicted`` is a count)."""
+        nan = math.nan
+        return {
+            "frame": float(self.index),
+            "kept": float(self.kept),
+            "adapted": float(self.adapted),
+            "distance_m": self.distance_m,
+            "loss": self.losses.get("loss", nan),
+            "first_loss": self.first_loss,
+            "photometric": self.losses.get("photometric", nan),
+            "smoothness": self.losses.get("smoothness", nan),
+            "velocity": self.losses.get("velocity", nan),
+            "seconds": self.seconds.get("total", 0.0),
+            "seconds_buffer": self.seconds.get("buffer", 0.0),
+            "seconds_encode": self.seconds.get("encode", 0.0),
+            "seconds_cycles": self.seconds.get("cycles", 0.0),
+            "buffer_size": float(self.buffer_size),
+            "added": float(self.added),
+            "evicted": float(len(self.evicted)),
+            "replay_samples": float(self.replay_samples),
+            "replay_short": float(self.replay_short),
+            "nonfinite_updates": float(self.nonfinite_updates),
+        }
+
+
+def loss_config_for(model: ModelConfig, **overrides: Any) -> LossConfig:
+    """The paper's loss settings with the scales and depth range of ``model``."""
+    return LossConfig(
+        **{
+            "scales": model.scales,
+            "min_depth_m": model.min_depth_m,
+            "max_depth_m": model.max_depth_m,
+            **overrides,
+        }
+    )
+
+
+def freeze_for_adaptation(nets: Networks) -> list[nn.Parameter]:
+    """Freeze both encoders and every batch-norm parameter, put batch norm in eval mode, and
+    return the parameters that still learn (the decoders', minus any batch norm)."""
+    nets.depth_encoder.requires_grad_(False)
+    nets.pose_encoder.requires_grad_(False)
+    nets.train()
+    for module in nets.modules():
+        if isinstance(module, nn.modules.batchnorm._BatchNorm):
+            module.eval()
+            module.requires_grad_(False)
+    nets.depth_encoder.eval()
+    nets.pose_encoder.eval()
+    trainable = [p for p in nets.parameters() if p.requires_grad]
+    return trainable
+
+
+def buffer_feature(last_feature: Tensor) -> Tensor:
+    """Replay-buffer feature: ``(B, C, h, w)`` encoder map → ``(B, C)`` global average pooled
+    and L2-normalised."""
+    pooled = last_feature.mean((2, 3))
+    return pooled / pooled.norm(dim=1, keepdim=True).clamp_min(1e-12)
+
+
+@dataclass
+class _Kept:
+    """A kept frame at network resolution."""
+
+    index: int
+    image: np.ndarray  # (H, W, 3) uint8
+    tensor: Tensor  # (3, H, W) float in [0, 1]
+    intrinsics: np.ndarray  # (3, 3)
+    distance_m: float  # from the previous kept frame
+
+
+def _pose_to_matrix(axis_angle: Tensor, translation: Tensor) -> np.ndarray:
+    """``(3,)``, ``(3,)`` → ``(4, 4)`` float64 ``[R | t]``."""
+    T = pose_vector_to_matrix(axis_angle[None].double(), translation[None].double())[0]
+    return T.detach().cpu().numpy()
+
+
+class Learner:
+    """The online continual learner (see the module docstring).
+
+    Args:
+        networks: the four networks (changed in place: the decoders learn).
+        config: the learner's settings.
+        buffer: a replay buffer to carry on (default: an empty one from ``config``).
+        device: where the networks run (default: where their parameters are).
+
+    Call :meth:`begin_sequence` at the start of every deployment (the weights, optimiser and
+    buffer carry over, the gate and trajectory restart), then :meth:`step` for every frame in
+    order.
+    """
+
+    def __init__(
+        self,
+        networks: Networks,
+        config: OnlineConfig = OnlineConfig(),
+        buffer: ReplayBuffer | None = None,
+        device: str | torch.device | None = None,
+    ) -> None:
+        self.nets = networks
+        self.config = config
+        self.device = (
+            torch.device(device) if device is not None else next(networks.parameters()).device
+        )
+        self.nets.to(self.device)
+        model = networks.config
+        ours = (tuple(config.loss.scales), config.loss.min_depth_m, config.loss.max_depth_m)
+        theirs = (tuple(model.scales), model.min_depth_m, model.max_depth_m)
+        if ours != theirs:
+            raise ValueError(
+                f"loss scales and depth range {ours} differ from the networks' {theirs} "
+                "(see loss_config_for)"
+            )
+        self.height, self.width = networks.config.height, networks.config.width
+        self.parameters = freeze_for_adaptation(self.nets)
+        self.optimizer = torch.optim.Adam(self.parameters, lr=config.learning_rate)
+        self.buffer = buffer if buffer is not None else config.make_buffer()
+        self.generator = torch.Generator().manual_seed(config.seed)
+        self.sequence_name = "sequence"
+        self.gate = DistanceGate(config.min_distance_m)
+        self._history: list[_Kept] = []
+        self._T_world_cam = np.eye(4)
+        self.frames_seen = 0
+        self.updates = 0
+        self.nonfinite_updates = 0
+
+    # ------------------------------------------------------------------ sequences
+    def begin_sequence(self, name: str) -> None:
+        """Start a new deployment: restart the gate, the triplet history and the trajectory."""
+        self.sequence_name = name
+        self.gate = DistanceGate(self.config.min_distance_m)
+        self._history = []
+        self._T_world_cam = np.eye(4)
+
+    @property
+    def T_world_cam(self) -> np.ndarray:
+        """``(4, 4)`` the current pose of the trajectory."""
+        return self._T_world_cam.copy()
+
+    # ------------------------------------------------------------------ the step
+    def step(self, frame: Frame, index: int | None = None) -> StepResult:
+        """Process one frame (in temporal order) and return what happened.
+
+        Args:
+            frame: the next frame of the current sequence (any resolution; resized here).
+            index: its index in the sequence (default: a running count).
+        """
+        start = time.perf_counter()
+        index = self.frames_seen if index is None else int(index)
+        self.frames_seen += 1
+        decision = self.gate.offer(frame)
+        if not decision.keep:
+            return StepResult(
+                index=index,
+                kept=False,
+                distance_m=decision.distance_m,
+                pose=np.eye(4),
+                T_world_cam=self.T_world_cam,
+                buffer_size=len(self.buffer),
+                seconds={"total": time.perf_counter() - start},
+            )
+        small = resize_frame(frame, self.height, self.width)
+        kept = _Kept(
+            index,
+            np.ascontiguousarray(small.image),
+            image_to_tensor(small.image).to(self.device),
+            np.asarray(small.intrinsics, dtype=np.float64),
+            decision.distance_m,
+        )
+        self._history = [*self._history[-2:], kept]
+        seconds = {"prepare": time.perf_counter() - start}
+        result = StepResult(
+            index=index,
+            kept=True,
+            distance_m=decision.distance_m,
+            pose=np.eye(4),
+            T_world_cam=self.T_world_cam,
+            buffer_size=len(self.buffer),
+        )
+        if len(self._history) == 1:
+            pose = np.eye(4)
+        elif len(self._history) == 2 or not self.config.adapt:
+            pose = self._predict_pose(self._history[-2].tensor, kept.tensor)
+        else:
+            pose = self._adapt(result, seconds)
+        if not np.all(np.isfinite(pose)):
+            # Last resort after a non-finite forward: the current weights, else no motion.
+            pose = self._predict_pose(self._history[-2].tensor, kept.tensor)
+            if not np.all(np.isfinite(pose)):
+                pose = np.eye(4)
+        self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)
+        result.pose = pose
+        result.T_world_cam = self.T_world_cam
+        result.buffer_size = len(self.buffer)
+        seconds["total"] = time.perf_counter() - start
+        result.seconds = seconds
+        return result
+
+    @torch.no_grad()
+    def _predict_pose(self, earlier: Tensor, later: Tensor) -> np.ndarray:
+        axis_angle, translation = self.nets.pose(earlier[None], later[None])
+        return _pose_to_matrix(axis_angle[0], translation[0])
+
+    def _current_batch(self) -> TripletBatch:
+        previous, centre, current = self._history
+        images = torch.stack([previous.tensor, centre.tensor, current.tensor], 0)[None]
+        return TripletBatch(
+            images=images,
+            intrinsics=torch.from_numpy(centre.intrinsics).float()[None].to(self.device),
+            distances_m=torch.tensor(
+                [[centre.distance_m, current.distance_m]], dtype=torch.float32, device=self.device
+            ),
+        )
+
+    def _replay_batch(self, samples: list[ReplaySample]) -> TripletBatch:
+        images = torch.stack(
+            [
+                torch.from_numpy(np.array(s.images)).permute(0, 3, 1, 2).float() / 255
+                for s in samples
+            ],
+            0,
+        ).to(self.device)
+        intrinsics = torch.stack(
+            [torch.from_numpy(np.asarray(s.intrinsics, dtype=np.float32)) for s in samples]
+        )
+        distances = torch.stack(
+            [torch.from_numpy(np.asarray(s.distances_m, dtype=np.float32)) for s in samples]
+        )
+        augmented = (
+            jitter_colours(images.cpu(), self.generator).to(self.device)
+            if (self.config.jitter_replay)
+            else None
+        )
+        return TripletBatch(
+            images=images,
+            intrinsics=intrinsics.to(self.device),
+            distances_m=distances.to(self.device),
+            augmented=augmented,
+        )
+
+    def _adapt(self, result: StepResult, seconds: dict[str, float]) -> np.ndarray:
+        """Buffer update, batch, ``c`` cycles; returns the output pose ``T_t_{t−1}``."""
+        cfg = self.config
+        t0 = time.perf_counter()
+        current = self._current_batch()
+        key = f"{self.sequence_name}/{self._history[1].index}"
+        result.key = key
+        # The current triplet's centre through the frozen depth encoder: the buffer feature,
+        # and (optimised path) the batch's first row of encoder features.
+        with torch.no_grad():
+            current_depth_features = self.nets.depth_encoder(current.images[:, 1])
+        samples: list[ReplaySample] = []
+        if cfg.uses_replay:
+            feature = buffer_feature(current_depth_features[-1])[0].cpu().numpy()
+            added, evicted = self.buffer.offer(
+                ReplaySample(
+                    key=key,
+                    images=np.stack([k.image for k in self._history], 0),
+                    intrinsics=self._history[1].intrinsics,
+                    distances_m=np.array(
+                        [self._history[1].distance_m, self._history[2].distance_m]
+                    ),
+                    feature=feature.astype(np.float32),
+                    meta={"sequence": self.sequence_name, "frame": self._history[1].index},
+                )
+            )
+            result.added, result.evicted = added, evicted
+            draw = self.buffer.sample(cfg.batch_size - 1, exclude=key)
+            samples = draw.samples
+            result.replay_samples = len(samples)
+            result.replay_short = draw.short
+        batch = (
+            TripletBatch.collate(
+                [
+                    dataclasses.replace(current, augmented=current.images),
+                    self._replay_batch(samples),
+                ]
+            )
+            if samples
+            else current
+        )
+        seconds["buffer"] = time.perf_counter() - t0
+        # One tie-noise draw per frame, shared by both paths.
+        noise_state = self.generator.get_state()
+        if cfg.straightforward:
+            pose = self._cycles_straightforward(batch, noise_state, result, seconds)
+        else:
+            pose = self._cycles_optimised(
+                batch, current_depth_features, noise_state, result, seconds
+            )
+        return pose
+
+    # ------------------------------------------------------------------ the two paths
+    def _pairs(self, images: Tensor) -> tuple[Tensor, Tensor]:
+        """``(B, 3, 3, H, W)`` → the PoseNet inputs ``(2B, 3, H, W)`` earlier and later:
+        rows ``0..B−1`` the pairs (t−2, t−1), rows ``B..2B−1`` the pairs (t−1, t)."""
+        first = torch.cat([images[:, 0], images[:, 1]], 0)
+        second = torch.cat([images[:, 1], images[:, 2]], 0)
+        return first, second
+
+    @staticmethod
+    def _split_pose(value: Tensor, b: int) -> Tensor:
+        """``(2B, 3)`` → ``(B, 2, 3)`` (pair 0 = (t−2, t−1), pair 1 = (t−1, t))."""
+        return value.reshape(2, b, 3).transpose(0, 1)
+
+    def _cycles_optimised(
+        self,
+        batch: TripletBatch,
+        current_depth_features: list[Tensor],
+        noise_state: Tensor,
+        result: StepResult,
+        seconds: dict[str, float],
+    ) -> np.ndarray:
+        t0 = time.perf_counter()
+        b = batch.batch_size
+        net_images = batch.network_images
+        with torch.no_grad():
+            if b > 1:
+                replay_features = self.nets.depth_encoder(net_images[1:, 1])
+                depth_features = [
+                    torch.cat([c, r], 0)
+                    for c, r in zip(current_depth_features, replay_features, strict=True)
+                ]
+            else:
+                depth_features = current_depth_features
+            first, second = self._pairs(net_images)
+            pose_feature = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
+            context = prepare_loss_context(batch, self.config.loss, self.generator)
+        seconds["encode"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+
+        def forward() -> tuple[list[Tensor], Tensor, Tensor]:
+            disparities = self.nets.depth_decoder(depth_features)
+            axis_angle, translation = self.nets.pose_decoder(pose_feature)
+            return (
+                disparities,
+                self._split_pose(axis_angle[:, 0], b),
+                self._split_pose(translation[:, 0], b),
+            )
+
+        pose = self._run_cycles(batch, forward, context, result)
+        if self.config.pose_from == "after_update":
+            with torch.no_grad():
+                axis_angle, translation = self.nets.pose_decoder(pose_feature)
+            pose = _pose_to_matrix(
+                self._split_pose(axis_angle[:, 0], b)[0, 1],
+                self._split_pose(translation[:, 0], b)[0, 1],
+            )
+        seconds["cycles"] = time.perf_counter() - t1
+        del noise_state
+        return pose
+
+    def _cycles_straightforward(
+        self,
+        batch: TripletBatch,
+        noise_state: Tensor,
+        result: StepResult,
+        seconds: dict[str, float],
+    ) -> np.ndarray:
+        t1 = time.perf_counter()
+        b = batch.batch_size
+        contexts: list[Any] = []
+
+        def forward() -> tuple[list[Tensor], Tensor, Tensor]:
+            net_images = batch.network_images
+            # Everything again: both encoders (the current centre first, as the buffer update
+            # needs it alone, then the replay centres), the loss context.
+            parts = [self.nets.depth_encoder(net_images[:1, 1])]
+            if b > 1:
+                parts.append(self.nets.depth_encoder(net_images[1:, 1]))
+            features = [torch.cat(maps, 0) for maps in zip(*parts, strict=True)]
+            disparities = self.nets.depth_decoder(features)
+            first, second = self._pairs(net_images)
+            axis_angle, translation = self.nets.pose(first, second)
+            self.generator.set_state(noise_state)
+            contexts.append(prepare_loss_context(batch, self.config.loss, self.generator))
+            return disparities, self._split_pose(axis_angle, b), self._split_pose(translation, b)
+
+        pose = self._run_cycles(batch, forward, None, result, contexts)
+        if self.config.pose_from == "after_update":
+            first, second = self._pairs(batch.network_images)
+            with torch.no_grad():
+                axis_angle, translation = self.nets.pose(first, second)
+            pose = _pose_to_matrix(
+                self._split_pose(axis_angle, b)[0, 1], self._split_pose(translation, b)[0, 1]
+            )
+        seconds["encode"] = 0.0
+        seconds["cycles"] = time.perf_counter() - t1
+        return pose
+
+    def _run_cycles(
+        self,
+        batch: TripletBatch,
+        forward: Any,
+        context: Any,
+        result: StepResult,
+        contexts: list[Any] | None = None,
+    ) -> np.ndarray:
+        """``c`` cycles of forward, loss, backward, step; returns the last forward's pose of the
+        current pair (t−1, t)."""
+        pose = np.full((4, 4), np.nan)
+        for cycle in range(self.config.update_cycles):
+            disparities, axis_angle, translation = forward()
+            ctx = context if contexts is None else contexts[-1]
+            terms: LossTerms = self_supervised_loss(
+                batch, disparities, axis_angle, translation, self.config.loss, context=ctx
+            )
+            pose = _pose_to_matrix(axis_angle[0, 1].detach(), translation[0, 1].detach())
+            total = terms.total
+            if cycle == 0:
+                result.first_loss = float(total.detach())
+            result.losses = {
+                "loss": float(total.detach()),
+                "photometric": float(terms.photometric[0].detach()),
+                "smoothness": float(terms.smoothness[0].detach()),
+                "velocity": float(terms.velocity[0].detach()),
+            }
+            self.optimizer.zero_grad(set_to_none=True)
+            if not torch.isfinite(total):
+                self._skip_update(result)
+                continue
+            total.backward()
+            grads = [p.grad for p in self.parameters if p.grad is not None]
+            if grads and not all(bool(torch.isfinite(g).all()) for g in grads):
+                self.optimizer.zero_grad(set_to_none=True)
+                self._skip_update(result)
+                continue
+            self.optimizer.step()
+            self.updates += 1
+        result.adapted = self.config.update_cycles > 0
+        if self.config.update_cycles == 0:
+            first, current = self._history[-2].tensor, self._history[-1].tensor
+            pose = self._predict_pose(first, current)
+        return pose
+
+    def _skip_update(self, result: StepResult) -> None:
+        result.nonfinite_updates += 1
+        self.nonfinite_updates += 1
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where this learner is (except the buffer,
+        which persists itself, and the encoders, which never change): decoder weights,
+        optimiser, random state, gate, triplet history and trajectory pose."""
+        return {
+            "config": self.config.to_dict(),
+            "depth_decoder": self.nets.depth_decoder.state_dict(),
+            "pose_decoder": self.nets.pose_decoder.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "sequence_name": self.sequence_name,
+            "gate_since_kept_m": self.gate.state()["since_kept_m"],
+            "history": [
+                {
+                    "index": k.index,
+                    "image": k.image,
+                    "intrinsics": k.intrinsics,
+                    "distance_m": k.distance_m,
+                }
+                for k in self._history
+            ],
+            "T_world_cam": self._T_world_cam,
+            "frames_seen": self.frames_seen,
+            "updates": self.updates,
+            "nonfinite_updates": self.nonfinite_updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any], previous_frame: Frame | None = None) -> None:
+        """Restore :meth:`state_dict`. ``previous_frame``: the last frame the gate saw (full
+        frame with IMU), needed to continue a sequence mid-way."""
+        self.nets.depth_decoder.load_state_dict(state["depth_decoder"])
+        self.nets.pose_decoder.load_state_dict(state["pose_decoder"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.sequence_name = state["sequence_name"]
+        self.gate = DistanceGate(self.config.min_distance_m)
+        if previous_frame is not None:
+            self.gate.restore(previous_frame, float(state["gate_since_kept_m"]))
+        self._history = [
+            _Kept(
+                int(h["index"]),
+                np.asarray(h["image"]),
+                image_to_tensor(np.asarray(h["image"])).to(self.device),
+                np.asarray(h["intrinsics"]),
+                float(h["distance_m"]),
+            )
+            for h in state["history"]
+        ]
+        self._T_world_cam = np.asarray(state["T_world_cam"], dtype=np.float64)
+        self.frames_seen = int(state["frames_seen"])
+        self.updates = int(state["updates"])
+        self.nonfinite_updates = int(state["nonfinite_updates"])
+
+
+def run_sequence(
+    learner: Learner, frames: Iterable[Frame], name: str = "sequence"
+) -> Iterator[StepResult]:
+    """Run ``learner`` over a sequence from its start: :meth:`Learner.begin_sequence`, then one
+    :meth:`Learner.step` per frame (a generator of the results)."""
+    learner.begin_sequence(name)
+    for index, frame in enumerate(frames):
+        yield learner.step(frame, index)

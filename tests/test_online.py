@@ -1,0 +1,338 @@
+"""The online learner: frozen parts stay bit-identical, gating, optimised == straightforward,
+modes, non-finite updates, exact state round trip; ``covio adapt`` resumes after a kill."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from covio.data.frame import Frame, Imu
+from covio.models.bundle import ModelConfig, Networks
+from covio.models.checkpoint import save_checkpoint
+from covio.online import Learner, OnlineConfig, buffer_feature
+from covio.synth import SyntheticSequence
+
+H = W = 64  # the smallest resolution the networks accept
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # On a shared 2-core machine two intra-op threads are many times slower than one.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def networks() -> Networks:
+    torch.manual_seed(0)
+    return Networks(ModelConfig(height=H, width=W))
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[Frame]:
+    seq = SyntheticSequence("forest_road", frames=6, height=H, width=W, seed=1)
+    return [seq[i] for i in range(len(seq))]
+
+
+def _run(nets: Networks, frames: list[Frame], config: OnlineConfig) -> tuple[Learner, list]:
+    learner = Learner(nets, config)
+    learner.begin_sequence("test")
+    return learner, [learner.step(f, i) for i, f in enumerate(frames)]
+
+
+# Threshold above 1: every triplet enters the buffer, so replay is exercised at once.
+FAST = OnlineConfig(update_cycles=2, threshold=1.01)
+
+
+def test_frozen_parts_bit_identical_decoders_change(networks, frames):
+    nets = copy.deepcopy(networks)
+    before = {k: v.clone() for k, v in nets.state_dict().items()}
+    _, results = _run(nets, frames, FAST)
+    assert sum(r.adapted for r in results) == len(frames) - 2
+    after = nets.state_dict()
+    for key, value in before.items():
+        same = torch.equal(value, after[key])
+        if key.startswith(("depth_encoder.", "pose_encoder.")) or "bn" in key:
+            assert same, f"{key} changed"
+    for part in ("depth_decoder", "pose_decoder"):
+        changed = [k for k in before if k.startswith(part) and not torch.equal(before[k], after[k])]
+        assert changed, f"{part} did not learn"
+    bn = [m for m in nets.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert bn and all(not m.training for m in bn)
+    assert all(not p.requires_grad for m in bn for p in m.parameters())
+
+
+def test_optimised_equals_straightforward(networks, frames):
+    outputs = []
+    for straightforward in (False, True):
+        nets = copy.deepcopy(networks)
+        config = OnlineConfig(update_cycles=2, threshold=1.01, straightforward=straightforward)
+        _, results = _run(nets, frames, config)
+        outputs.append((nets.state_dict(), [r.pose for r in results], results))
+    (w_a, p_a, r_a), (w_b, p_b, r_b) = outputs
+    assert max(r.replay_samples for r in r_a) == 2  # b - 1 replay samples were used
+    for key in w_a:
+        assert torch.equal(w_a[key], w_b[key]), key
+    np.testing.assert_array_equal(np.stack(p_a), np.stack(p_b))
+    assert [r.losses for r in r_a] == [r.losses for r in r_b]
+
+
+def test_pose_after_update_differs_from_last_cycle(networks, frames):
+    a = _run(copy.deepcopy(networks), frames[:4], FAST)[1]
+    config = OnlineConfig(update_cycles=2, threshold=1.01, pose_from="after_update")
+    b = _run(copy.deepcopy(networks), frames[:4], config)[1]
+    np.testing.assert_array_equal(a[1].pose, b[1].pose)  # no triplet yet: same forward
+    assert not np.array_equal(a[3].pose, b[3].pose)
+
+
+def _moving_frames(speeds_mps: list[float], rate_hz: float = 10.0) -> list[Frame]:
+    rng = np.random.default_rng(0)
+    K = np.array([[50.0, 0, 31.5], [0, 50.0, 31.5], [0, 0, 1]])
+    return [
+        Frame(
+            rng.integers(0, 255, (H, W, 3), dtype=np.uint8),
+            i / rate_hz,
+            K,
+            Imu.constant_speed(i / rate_hz, s),
+        )
+        for i, s in enumerate(speeds_mps)
+    ]
+
+
+def test_gating_by_imu_distance(networks):
+    # 1 m/s at 10 Hz: 0.1 m per frame, so every second frame is kept (0.2 m).
+    frames = _moving_frames([1.0] * 9)
+    learner, results = _run(copy.deepcopy(networks), frames, FAST)
+    assert [r.kept for r in results] == [True, False] * 4 + [True]
+    np.testing.assert_allclose([r.distance_m for r in results[1:]], [0.1, 0.2] * 4, atol=1e-9)
+    # Skipped frames hold the last kept pose; the triplet distances are the carried-over ones.
+    for previous, skipped in zip(results[::2], results[1::2], strict=False):
+        np.testing.assert_array_equal(previous.T_world_cam, skipped.T_world_cam)
+        assert not skipped.adapted and not skipped.losses
+    assert [r.adapted for r in results if r.kept] == [False, False, True, True, True]
+    for sample in learner.buffer.samples():
+        np.testing.assert_allclose(sample.distances_m, [0.2, 0.2], atol=1e-9)
+        assert sample.images.shape == (3, H, W, 3)
+
+
+def test_only_source_and_no_replay_modes(networks, frames):
+    nets = copy.deepcopy(networks)
+    before = {k: v.clone() for k, v in nets.state_dict().items()}
+    learner, results = _run(nets, frames, OnlineConfig(adapt=False))
+    assert all(torch.equal(v, nets.state_dict()[k]) for k, v in before.items())
+    assert len(learner.buffer) == 0 and not any(r.adapted for r in results)
+    # Only-source poses are PoseNet's on consecutive kept frames.
+    with torch.no_grad():
+        from covio.batch import image_to_tensor
+
+        a, b = (image_to_tensor(f.image)[None] for f in frames[2:4])
+        axis_angle, translation = nets.pose(a, b)
+    from covio.geometry import pose_vector_to_matrix
+
+    expected = pose_vector_to_matrix(axis_angle.double(), translation.double())[0].numpy()
+    np.testing.assert_allclose(results[3].pose, expected, atol=1e-12)
+
+    learner, results = _run(
+        copy.deepcopy(networks), frames, OnlineConfig(batch_size=1, update_cycles=1)
+    )
+    assert len(learner.buffer) == 0 and all(r.replay_samples == 0 for r in results)
+    assert sum(r.adapted for r in results) == len(frames) - 2
+
+
+def test_fifo_buffer_and_size(networks, frames):
+    config = OnlineConfig(update_cycles=1, threshold=1.01, buffer_size=2, policy="fifo")
+    learner, results = _run(copy.deepcopy(networks), frames, config)
+    assert len(learner.buffer) == 2
+    assert learner.buffer.keys() == ["test/3", "test/4"]  # keys name the centre frame
+    assert results[-1].evicted == ["test/2"]
+
+
+def test_buffer_feature_is_normalised_pooled_map():
+    x = torch.rand(2, 512, 2, 2)
+    f = buffer_feature(x)
+    torch.testing.assert_close(f.norm(dim=1), torch.ones(2))
+    torch.testing.assert_close(f, torch.nn.functional.normalize(x.mean((2, 3)), dim=1))
+
+
+def test_nonfinite_loss_skips_update(networks, frames, monkeypatch):
+    import covio.online as online
+
+    real = online.self_supervised_loss
+    calls = [0]
+
+    def poisoned(*args, **kwargs):
+        terms = real(*args, **kwargs)
+        calls[0] += 1
+        if calls[0] == 1:
+            terms.total = terms.total * float("nan")
+        return terms
+
+    monkeypatch.setattr(online, "self_supervised_loss", poisoned)
+    nets = copy.deepcopy(networks)
+    before = {k: v.clone() for k, v in nets.state_dict().items()}
+    learner = Learner(nets, OnlineConfig(update_cycles=1, batch_size=1))
+    learner.begin_sequence("s")
+    results = [learner.step(f, i) for i, f in enumerate(frames[:3])]
+    assert results[2].nonfinite_updates == 1 and learner.updates == 0
+    assert all(torch.equal(v, nets.state_dict()[k]) for k, v in before.items())
+    assert np.all(np.isfinite(results[2].T_world_cam))
+    result = learner.step(frames[3], 3)  # the next frame updates normally
+    assert result.nonfinite_updates == 0 and learner.updates == 1
+
+
+def test_state_round_trip_continues_exactly(networks, frames):
+    reference, results = _run(copy.deepcopy(networks), frames, FAST)
+    first, _ = _run(copy.deepcopy(networks), frames[:3], FAST)
+    state = copy.deepcopy(first.state_dict())
+    buffer = first.buffer.copy_to(Path(os.environ.get("TMPDIR", "/tmp")) / f"buf{os.getpid()}")
+    resumed = Learner(copy.deepcopy(networks), FAST, buffer)
+    resumed.load_state_dict(state, previous_frame=frames[2])
+    rest = [resumed.step(f, i) for i, f in enumerate(frames[3:], start=3)]
+    for a, b in zip(results[3:], rest, strict=True):
+        np.testing.assert_array_equal(a.T_world_cam, b.T_world_cam)
+        assert a.losses == b.losses
+    for key, value in reference.nets.state_dict().items():
+        assert torch.equal(value, resumed.nets.state_dict()[key]), key
+
+
+# ---------------------------------------------------------------- covio adapt: kill and resume
+def _adapt_command(ckpt: Path, run: Path) -> list[str]:
+    return [
+        str(Path(sys.executable).parent / "covio"),
+        "adapt",
+        "--checkpoint",
+        str(ckpt),
+        "--run",
+        str(run),
+        "--save-every",
+        "2",
+        "--cycles",
+        "1",
+        "--threshold",
+        "1.01",
+        "--lengths",
+        "1,2",
+        "--no-progress",
+        "--no-weights",
+        "synth:forest_road:seed=1:frames=8",
+        "synth:snowy_road:seed=2:frames=8",
+    ]
+
+
+@pytest.mark.slow
+def test_adapt_resumes_after_kill(networks, tmp_path):
+    ckpt = save_checkpoint(networks, tmp_path / "ckpt")
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "OMP_NUM_THREADS": "1"}
+    reference = tmp_path / "reference"
+    subprocess.run(_adapt_command(ckpt, reference), check=True, env=env, capture_output=True)
+
+    run = tmp_path / "run"
+    current = run / "state" / "current.json"
+    process = subprocess.Popen(_adapt_command(ckpt, run), env=env, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    # Kill mid-way through the second sequence, after at least one commit inside it.
+    while time.monotonic() < deadline and process.poll() is None:
+        if current.is_file():
+            state = json.loads(current.read_text())
+            if state["sequence"] == 1 and state["next_frame"] >= 2:
+                break
+        time.sleep(0.05)
+    assert process.poll() is None, "the run finished before it could be killed"
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    first = run / "00_forest_road_s1" / "trajectory_kitti.txt"
+    finished_at = first.stat().st_mtime_ns
+    buffer_keys = json.loads((run / "state" / "current.json").read_text())
+    assert buffer_keys["finished"] == ["00_forest_road_s1"]
+
+    subprocess.run(_adapt_command(ckpt, run), check=True, env=env, capture_output=True)
+    assert first.stat().st_mtime_ns == finished_at  # the finished sequence was not repeated
+    for folder in ("00_forest_road_s1", "01_snowy_road_s2"):
+        for name in ("trajectory_kitti.txt", "trajectory_tum.txt", "gt_kitti.txt"):
+            assert (run / folder / name).read_text() == (reference / folder / name).read_text()
+        ours = json.loads((run / folder / "buffer" / "index.json").read_text())
+        theirs = json.loads((reference / folder / "buffer" / "index.json").read_text())
+        assert [s["key"] for s in ours["samples"]] == [s["key"] for s in theirs["samples"]]
+        log = (run / folder / "log.csv").read_text().splitlines()
+        assert len(log) == 1 + 8 and log[0].startswith("frame,kept,adapted")
+    metrics = json.loads((run / "01_snowy_road_s2" / "metrics.json").read_text())
+    assert metrics["frames"] == 8 and "t_err_percent" in metrics
+
+    # A different command on the same run directory is refused.
+    other = _adapt_command(ckpt, run)
+    other[other.index("--cycles") + 1] = "2"
+    failed = subprocess.run(other, env=env, capture_output=True, text=True)
+    assert failed.returncode != 0 and "different" in failed.stderr
+
+
+def test_transfer_matrix_and_spec_parsing(networks, tmp_path):
+    from covio.runs import parse_synthetic_spec, transfer_matrix
+
+    spec = parse_synthetic_spec("synth:forest_road:seed=3:frames=7")
+    assert (spec.domain, spec.seed, spec.frames, spec.name) == (
+        "forest_road",
+        3,
+        7,
+        "forest_road_s3",
+    )
+    for bad in ("synth:", "synth:x:seed", "synth:x:speed=3", "kitti:x"):
+        with pytest.raises(ValueError):
+            parse_synthetic_spec(bad)
+    ckpt = save_checkpoint(networks, tmp_path / "ckpt")
+    config = OnlineConfig(update_cycles=1, batch_size=2, threshold=1.01)
+    specs = ["synth:forest_road:seed=1:frames=5", "synth:snowy_road:seed=2:frames=5"]
+    matrix = transfer_matrix(ckpt, specs, config, tmp_path / "out", lengths_m=(1.0, 2.0))
+    assert matrix.t_err_percent.shape == (2, 3)
+    assert np.all(np.isfinite(matrix.t_err_percent))
+    assert (tmp_path / "out" / "transfer.json").is_file()
+    assert (tmp_path / "out" / "00_adapt_forest_road_s1" / "trajectory_tum.txt").is_file()
+
+
+def test_covz_round_trip(networks, tmp_path):
+    from covio.pretrained import load_covz, save_covz
+
+    path = save_covz(networks, tmp_path / "m.covz", {"made_by": "test"}, preset=None)
+    loaded = load_covz(path)
+    for key, value in networks.state_dict().items():
+        other = loaded.state_dict()[key]
+        assert other.dtype == value.dtype and other.shape == value.shape
+        if value.is_floating_point():
+            torch.testing.assert_close(other, value.half().float(), rtol=0, atol=0)
+        else:
+            assert torch.equal(other, value)
+
+
+def test_shipped_model_is_small_and_loads():
+    import covio.pretrained
+    from covio.pretrained import SHIPPED, load_shipped, shipped_metadata
+
+    size = (Path(covio.pretrained.__file__).parent / SHIPPED).stat().st_size
+    assert size <= 50 * 1024**2
+    nets = load_shipped()
+    assert (nets.config.height, nets.config.width) == (64, 192)
+    assert shipped_metadata()["pretrain"]["domains"] == ["sunny_city"]
+
+
+@pytest.mark.slow
+def test_demo_runs(tmp_path):
+    from covio.cli import main
+
+    out = tmp_path / "demo"
+    argv = ["demo", "--out", str(out), "--frames", "6", "--cycles", "1", "--no-progress"]
+    assert main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["results"]) == {"only-source", "no-replay", "covio"}
+    assert (out / "trajectory_night_city_s1.png").stat().st_size > 1000
+    assert (out / "runs" / "covio" / "01_forest_road_s2" / "trajectory_kitti.txt").is_file()
