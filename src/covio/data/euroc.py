@@ -43,7 +43,7 @@ from covio.data._common import (
 )
 from covio.data.frame import DataError, Frame, Imu, Sequence, validate_intrinsics
 from covio.data.imu import ImuStream, split_imu_by_frames
-from covio.data.undistort import Distortion, Undistorter
+from covio.data.undistort import Distortion, Undistorter, undistort_or_pass
 
 __all__ = ["EurocSequence", "find_mav0", "read_asl_csv"]
 
@@ -328,10 +328,7 @@ class EurocSequence(Sequence):
                 source=str(path),
                 field="image",
             )
-        mask = None
-        if self.undistorter is not None:
-            image = self.undistorter(image)
-            mask = self.undistorter.valid
+        image, mask = undistort_or_pass(self.undistorter, image)
         return Frame(
             image=image,
             timestamp_s=float(self._times[index]),

@@ -42,7 +42,7 @@ from covio.data._common import (
 from covio.data.frame import DataError, Frame, Imu, Sequence, validate_intrinsics
 from covio.data.imu import ImuStream, read_imu_csv, split_imu_by_frames
 from covio.data.kitti import read_kitti_poses
-from covio.data.undistort import Distortion, Undistorter
+from covio.data.undistort import Distortion, Undistorter, undistort_or_pass
 
 __all__ = ["FOLDER_COLUMNS", "FolderSequence", "read_intrinsics_yaml"]
 
@@ -233,10 +233,7 @@ class FolderSequence(Sequence):
 
     def _load(self, index: int) -> Frame:
         image = load_rgb(self._paths[index])
-        mask = None
-        if self.undistorter is not None:
-            image = self.undistorter(image)
-            mask = self.undistorter.valid
+        image, mask = undistort_or_pass(self.undistorter, image)
         return Frame(
             image=image,
             timestamp_s=float(self._times[index]),

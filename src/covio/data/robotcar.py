@@ -41,7 +41,7 @@ from covio.data._common import (
 from covio.data.bayer import demosaic_bilinear
 from covio.data.frame import DataError, Frame, Imu, Sequence, validate_intrinsics
 from covio.data.imu import ImuStream, split_imu_by_frames
-from covio.data.undistort import Undistorter
+from covio.data.undistort import Undistorter, undistort_or_pass
 
 __all__ = ["CAMERA_MODELS", "T_INS_CAM_AXES", "RobotCarSequence", "read_ins_csv"]
 
@@ -260,10 +260,7 @@ class RobotCarSequence(Sequence):
             image = demosaic_bilinear(raw.astype(np.uint8), self.bayer_pattern)
         else:
             image = np.ascontiguousarray(raw[..., :3]).astype(np.uint8)
-        mask = None
-        if self.undistorter is not None:
-            image = self.undistorter(image)
-            mask = self.undistorter.valid
+        image, mask = undistort_or_pass(self.undistorter, image)
         return Frame(
             image=image,
             timestamp_s=float(self._times[index]),

@@ -176,3 +176,13 @@ class Undistorter:
             out = np.clip(np.rint(out), info.min, info.max)
         shape = self.output_hw + ((channels,) if image.ndim == 3 else ())
         return out.astype(image.dtype).reshape(shape)
+
+
+def undistort_or_pass(
+    undistorter: Undistorter | None, image: np.ndarray
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(image, mask)``: the undistorted image and its valid-pixel mask, or the image as it is
+    and no mask when the source carries no distortion (``undistorter`` is ``None``)."""
+    if undistorter is None:
+        return image, None
+    return undistorter(image), undistorter.valid
