@@ -44,14 +44,15 @@ def test_selector_equals_brute_force(seed: int) -> None:
     max_size, threshold = 10, 0.95
     selector = DiversitySelector(max_size, threshold)
     expected = brute_force_stream(features, max_size, threshold)
-    rejected = evicted_self = 0
+    rejected = evicted_other = 0
     for i, f in enumerate(features):
         added, evicted = selector.offer(f, i)
         assert len(selector) <= max_size
         assert sorted(selector.keys()) == expected[i], f"step {i}"
         rejected += not added and evicted is None
-        evicted_self += not added and evicted == i
-    assert rejected > 0 and evicted_self >= 0
+        evicted_other += added and evicted is not None
+    # Both the threshold test and the eviction rule were exercised by the stream.
+    assert rejected > 0 and evicted_other > 0
     # The incrementally kept similarity matrix equals a recomputation.
     F = selector.features()
     np.testing.assert_allclose(selector.similarity_matrix(), F @ F.T, atol=1e-12)

@@ -473,7 +473,7 @@ class ReplayBuffer:
             )
         index = {
             "version": BUFFER_FORMAT_VERSION,
-            "selector": {**state, "rng": state["rng"]},
+            "selector": state,
             "max_bytes": self.max_bytes,
             "next_file": self._next_file,
             "sampling_rng": self._rng.bit_generator.state,
