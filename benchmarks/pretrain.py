@@ -1,7 +1,8 @@
 """Pretraining benchmark: a fixed budget on a synthetic source domain at 320×96.
 
 Writes benchmarks/results/pretrain.json and prints it: AbsRel / δ<1.25 (median-scaled) and
-frame-to-frame pose error before and after, seconds per iteration and peak memory.
+frame-to-frame pose error before (PyTorch's default initialisation, as the reference, and
+covio's head initialisation) and after, seconds per iteration and peak memory.
 
     .venv/bin/python benchmarks/pretrain.py [--steps 200] [--batch-size 4] [--domain sunny_city]
 """
@@ -56,7 +57,10 @@ def main() -> int:
         width,
     )
     torch.manual_seed(config.seed)
-    before = evaluate(Networks(config.model_config()), held_out)
+    untrained = Networks(config.model_config())
+    before_default = evaluate(untrained, held_out)
+    untrained.initialise_heads(config.initial_depth_m, config.initial_forward_m)
+    before = evaluate(untrained, held_out)
     times: list[float] = []
     start = time.perf_counter()
     with tempfile.TemporaryDirectory() as run:
@@ -78,6 +82,8 @@ def main() -> int:
             "batch_size": args.batch_size,
             "learning_rate": args.lr,
             "train_frames": args.frames,
+            "initial_depth_m": config.initial_depth_m,
+            "initial_forward_m": config.initial_forward_m,
             "eval_triplets": len(held_out),
         },
         "machine": {
@@ -86,6 +92,7 @@ def main() -> int:
             "threads": torch.get_num_threads(),
             "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
         },
+        "before_default_init": before_default,
         "before": before,
         "after": after,
         "seconds_per_iteration": sum(steps) / max(len(steps), 1),

@@ -119,3 +119,58 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path: Path) -> Non
     for key in a:
         assert torch.equal(a[key], b[key]), key
     assert (tmp_path / "run" / "checkpoints" / "epoch_001" / "covio.json").exists()
+
+
+def test_initialised_heads_start_at_the_prior() -> None:
+    from covio.models.bundle import ModelConfig, Networks
+
+    torch.manual_seed(0)
+    images = torch.rand(2, 3, 64, 128)
+    for max_depth in (None, 80.0):
+        nets = Networks(ModelConfig(height=64, width=128, max_depth_m=max_depth)).eval()
+        nets.initialise_heads(initial_depth_m=10.0, initial_forward_m=0.5)
+        with torch.no_grad():
+            depth = nets.depth(nets.disparities(images)[0])
+            axis_angle, translation = nets.pose(images, images.flip(0))
+        assert 5.0 < depth.median().item() < 20.0, max_depth
+        assert torch.allclose(translation, torch.tensor([0.0, 0.0, -0.5]).expand(2, 3), atol=0.01)
+        assert axis_angle.abs().max().item() < 1e-3
+    nets = Networks(ModelConfig(height=64, width=128, max_depth_m=80.0))
+    with pytest.raises(ValueError, match="outside the depth range"):
+        nets.initialise_heads(initial_depth_m=100.0)
+    before = {k: v.clone() for k, v in nets.state_dict().items()}
+    nets.initialise_heads(initial_depth_m=None, initial_forward_m=None)  # the reference's init
+    assert all(torch.equal(before[k], v) for k, v in nets.state_dict().items())
+
+
+@pytest.mark.slow
+def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> None:
+    """Pretraining on sunny_city for 150 steps beats the untrained networks on held-out frames.
+
+    Compared with the same networks before training (covio's head initialisation) and with
+    PyTorch's default initialisation (the reference's): lower photometric loss, lower depth
+    AbsRel (median-scaled) and lower frame-to-frame translation error.
+    """
+    from covio.models.bundle import Networks
+    from covio.pretrain import TripletDataset, evaluate
+
+    torch.set_num_threads(2)
+    config = PretrainConfig(
+        frames=100, height=64, width=128, epochs=1, batch_size=4, max_steps_per_epoch=150, seed=0
+    )
+    held_out = TripletDataset(
+        [synth.SyntheticSequence("sunny_city", frames=30, height=64, width=128, seed=1000)],
+        64,
+        128,
+    )
+    torch.manual_seed(config.seed)
+    untrained = Networks(config.model_config())
+    default_init = evaluate(untrained, held_out)
+    untrained.initialise_heads(config.initial_depth_m, config.initial_forward_m)
+    prior_init = evaluate(untrained, held_out)
+    trained = evaluate(pretrain(config, tmp_path / "run", progress=False), held_out)
+    for before in (default_init, prior_init):
+        assert trained["photometric"] < before["photometric"]
+        assert trained["abs_rel_median"] < 0.8 * before["abs_rel_median"]
+        assert trained["pose_translation_m"] < 0.5 * before["pose_translation_m"]
+    assert trained["delta_1_25_median"] > default_init["delta_1_25_median"]

@@ -72,6 +72,10 @@ class PretrainConfig:
         max_steps_per_epoch: cap on steps per epoch (``None``: the whole data set).
         seed: seeds weights, shuffling and augmentation.
         imagenet_weights: optional local torchvision weights file for the encoders.
+        initial_depth_m, initial_forward_m: start the disparity heads at this depth and the pose
+            head at this forward motion (:meth:`~covio.models.bundle.Networks.initialise_heads`;
+            covio's default). ``None`` for both: PyTorch's default initialisation, as the
+            reference implementation (from random weights it does not learn; see the README).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -91,6 +95,8 @@ class PretrainConfig:
     max_steps_per_epoch: int | None = None
     seed: int = 0
     imagenet_weights: str | None = None
+    initial_depth_m: float | None = 10.0
+    initial_forward_m: float | None = 0.5
     loss: LossConfig = field(default_factory=LossConfig)
 
     def model_config(self) -> ModelConfig:
@@ -296,7 +302,9 @@ def pretrain(
     device = torch.device(device)
     try:
         torch.manual_seed(config.seed)
-        nets = Networks(config.model_config(), config.imagenet_weights).to(device)
+        nets = Networks(config.model_config(), config.imagenet_weights)
+        nets.initialise_heads(config.initial_depth_m, config.initial_forward_m)
+        nets = nets.to(device)
         dataset = TripletDataset(
             sequences if sequences is not None else synthetic_sequences(config),
             config.height,

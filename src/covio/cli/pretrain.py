@@ -58,6 +58,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="probability of colour jitter",
     )
     parser.add_argument("--imagenet-weights", default=None, help="local torchvision weights")
+    parser.add_argument(
+        "--initial-depth",
+        type=_optional_float,
+        default=d.initial_depth_m,
+        metavar="M|none",
+        help="start the disparity heads at this depth in metres (default %(default)s; 'none': "
+        "PyTorch's default init, as the reference)",
+    )
+    parser.add_argument(
+        "--initial-forward",
+        type=_optional_float,
+        default=d.initial_forward_m,
+        metavar="M|none",
+        help="start PoseNet at this forward motion per frame pair in metres (default "
+        "%(default)s; 'none': PyTorch's default init, as the reference)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
     parser.add_argument("--no-progress", action="store_true")
@@ -72,6 +88,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--format", choices=FORMATS, help="format of --source (default: detected)")
     add_source_options(parser)
     parser.set_defaults(func=run)
+
+
+def _optional_float(text: str) -> float | None:
+    return None if text.lower() == "none" else float(text)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -91,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
         jitter_probability=args.jitter,
         imagenet_weights=args.imagenet_weights,
         seed=args.seed,
+        initial_depth_m=args.initial_depth,
+        initial_forward_m=args.initial_forward,
         loss=LossConfig(),
     )
     if args.resume and (args.out / "config.json").exists():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,7 +13,7 @@ from torch import Tensor, nn
 
 from covio.models.depth import DepthDecoder, disp_to_depth
 from covio.models.encoder import BACKBONES, ResnetEncoder
-from covio.models.pose import PoseDecoder
+from covio.models.pose import POSE_SCALE, PoseDecoder
 
 __all__ = ["ModelConfig", "Networks"]
 
@@ -95,6 +96,50 @@ class Networks(nn.Module):
         self.pose_decoder = PoseDecoder(
             self.pose_encoder.num_ch_enc, config.num_pose_frames_to_predict
         )
+
+    @torch.no_grad()
+    def initialise_heads(
+        self,
+        initial_depth_m: float | None = 10.0,
+        initial_forward_m: float | None = 0.5,
+        pose_head_gain: float = 1e-3,
+    ) -> None:
+        """Start the output heads at a plausible scene and motion (for training from scratch).
+
+        PyTorch's default initialisation starts the disparity sigmoids near 0.5 (depth ≈ 0.2 m
+        with ``min_depth_m = 0.1``) and the pose at a random motion of a few centimetres. That is
+        harmless without metric supervision (Monodepth2), but with the velocity loss the
+        translation must grow to metres: Adam's per-parameter steps then amplify whatever
+        direction the random start had, the photometric signal cannot turn it, and the depth
+        collapses to far or wrong (measured on the synthetic domains, see ``covio.pretrain``).
+
+        Args:
+            initial_depth_m: every disparity head's bias is set so that a zero input gives this
+                depth (``None``: leave the heads as initialised).
+            initial_forward_m: the pose head starts at the identity rotation and a translation of
+                this many metres along the optical axis (``t = (0, 0, −d)`` in ``T_b_a``, the
+                camera moving forward); its weights are scaled by ``pose_head_gain`` so the
+                start is that motion for every input. ``None``: leave the pose head as is.
+            pose_head_gain: factor on the pose head's initial weights.
+        """
+        if initial_depth_m is not None:
+            lo, hi = self.config.min_depth_m, self.config.max_depth_m
+            if not initial_depth_m > lo or (hi is not None and not initial_depth_m < hi):
+                raise ValueError(
+                    f"initial_depth_m: {initial_depth_m} is outside the depth range ({lo}, {hi})"
+                )
+            if hi is None:
+                disp = lo / initial_depth_m
+            else:
+                disp = (1 / initial_depth_m - 1 / hi) / (1 / lo - 1 / hi)
+            bias = math.log(disp / (1 - disp))
+            for s in self.depth_decoder.scales:
+                getattr(self.depth_decoder, f"dispconv_{s}").conv.bias.fill_(bias)
+        if initial_forward_m is not None:
+            head = self.pose_decoder.pose_2
+            head.weight.mul_(pose_head_gain)
+            head.bias.zero_()
+            head.bias.view(-1, 6)[:, 5] = -float(initial_forward_m) / POSE_SCALE
 
     def disparities(self, images: Tensor) -> list[Tensor]:
         """``(B, 3, H, W)`` in ``[0, 1]`` → per-scale disparities ``(B, 1, H/2^s, W/2^s)``."""
