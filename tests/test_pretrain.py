@@ -145,7 +145,7 @@ def test_initialised_heads_start_at_the_prior() -> None:
 
 @pytest.mark.slow
 def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> None:
-    """Pretraining on sunny_city for 150 steps beats the untrained networks on held-out frames.
+    """Pretraining on sunny_city for ~150 steps beats the untrained networks on held-out frames.
 
     Compared with the same networks before training (covio's head initialisation) and with
     PyTorch's default initialisation (the reference's): lower photometric loss, lower depth
@@ -156,7 +156,7 @@ def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> 
 
     torch.set_num_threads(2)
     config = PretrainConfig(
-        frames=100, height=64, width=128, epochs=1, batch_size=4, max_steps_per_epoch=150, seed=0
+        frames=100, height=64, width=128, epochs=6, batch_size=4, max_steps_per_epoch=25, seed=0
     )
     held_out = TripletDataset(
         [synth.SyntheticSequence("sunny_city", frames=30, height=64, width=128, seed=1000)],

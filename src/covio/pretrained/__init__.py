@@ -3,15 +3,15 @@
 ``demo_sunny_city_192x64.covz``: DepthNet + PoseNet (ResNet-18) pretrained with ``covio
 pretrain`` on the synthetic ``sunny_city`` domain at 192×64. It was made by::
 
-    OMP_NUM_THREADS=1 covio pretrain --out outputs/pretrain_demo --domains sunny_city \\
-        --frames 200 --seeds 0 1 2 --height 64 --width 192 --epochs 4 --lr 1e-3 --lr-step 3 \\
+    OMP_NUM_THREADS=2 covio pretrain --out outputs/pretrain_demo2 --domains sunny_city \\
+        --frames 200 --seeds 0 1 2 --height 64 --width 192 --epochs 10 --lr 1e-4 --lr-step 8 \\
         --batch-size 4 --seed 0
-    python -m covio.pretrained pack outputs/pretrain_demo/checkpoints/epoch_004 \\
+    python -m covio.pretrained pack outputs/pretrain_demo2/checkpoints/epoch_010 \\
         src/covio/pretrained/demo_sunny_city_192x64.covz
 
 (The pretraining configuration is also in the file's metadata, see :func:`shipped_metadata`.)
-It is a weak model — ~500 steps from random weights — that learned the metric speed but not yet
-good rotations; it exists so that the demo runs anywhere.
+1240 steps of the paper's recipe from covio's head initialisation
+(:meth:`covio.models.bundle.Networks.initialise_heads`), no ImageNet weights.
 
 The ``.covz`` format: the four state dicts in float16, each tensor's bytes split into their
 high and low byte planes (the high bytes — sign, exponent, top mantissa bits — compress well),
