@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import math
 import platform
 import resource
 import sys
@@ -21,6 +22,7 @@ from pathlib import Path
 
 import torch
 
+from covio.data.frame import FrameList
 from covio.io import atomic_write_text
 from covio.models import Networks
 from covio.pretrain import PretrainConfig, TripletDataset, evaluate, pretrain
@@ -40,15 +42,21 @@ def main() -> int:
     args = parser.parse_args()
 
     height, width = 96, 320
+    # Render the source sequence once, then run enough epochs over it for the step budget.
+    rendered = SyntheticSequence(args.domain, frames=args.frames, height=height, width=width)
+    source = FrameList(list(rendered), name=rendered.name, domain=args.domain)
+    per_epoch = len(TripletDataset([source], height, width)) // args.batch_size
+    epochs = math.ceil(args.steps / per_epoch)
     config = PretrainConfig(
         domains=(args.domain,),
         frames=args.frames,
         seeds=(0,),
         height=height,
         width=width,
-        epochs=1,
+        epochs=epochs,
+        lr_step_epochs=10**6,  # a fixed budget: no decay
         batch_size=args.batch_size,
-        max_steps_per_epoch=args.steps,
+        max_steps_per_epoch=math.ceil(args.steps / epochs),
         learning_rate=args.lr,
     )
     held_out = TripletDataset(
@@ -67,6 +75,7 @@ def main() -> int:
         nets = pretrain(
             config,
             run,
+            sequences=[source],
             progress=True,
             on_step=lambda step, terms: times.append(time.perf_counter()),
         )
@@ -78,7 +87,7 @@ def main() -> int:
         "config": {
             "domain": args.domain,
             "resolution": f"{width}x{height}",
-            "steps": args.steps,
+            "steps": len(times),
             "batch_size": args.batch_size,
             "learning_rate": args.lr,
             "train_frames": args.frames,
@@ -96,6 +105,7 @@ def main() -> int:
         "before": before,
         "after": after,
         "seconds_per_iteration": sum(steps) / max(len(steps), 1),
+        "seconds_per_iteration_median": sorted(steps)[len(steps) // 2] if steps else None,
         "total_seconds_incl_data": total_s,
         "peak_rss_mb": peak_rss_mb,
         "peak_cuda_mb": torch.cuda.max_memory_allocated() / 2**20
