@@ -137,6 +137,7 @@ class Networks(nn.Module):
                 getattr(self.depth_decoder, f"dispconv_{s}").conv.bias.fill_(bias)
         if initial_forward_m is not None:
             head = self.pose_decoder.pose_2
+            assert head.bias is not None  # built with a bias (the published weights have one)
             head.weight.mul_(pose_head_gain)
             head.bias.zero_()
             head.bias.view(-1, 6)[:, 5] = -float(initial_forward_m) / POSE_SCALE
