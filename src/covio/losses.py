@@ -23,7 +23,7 @@ update cycles on one batch computes it once and passes it to :func:`self_supervi
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
@@ -79,6 +79,14 @@ class LossConfig:
     tie_noise_std: float = 1e-5
     ssim_weight: float = 0.85
     smoothness_mode: SmoothnessMode = "per_image"
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> LossConfig:
+        """From :func:`dataclasses.asdict` output read back from JSON (lists become tuples)."""
+        data = dict(data)
+        if "scales" in data:
+            data["scales"] = tuple(data["scales"])
+        return cls(**data)
 
 
 def _check(name: str, tensor: Tensor, shape: str, ok: bool) -> None:

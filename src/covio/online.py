@@ -145,10 +145,7 @@ class OnlineConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> OnlineConfig:
         data = dict(data)
-        loss = dict(data.pop("loss", {}))
-        if "scales" in loss:
-            loss["scales"] = tuple(loss["scales"])
-        return cls(**data, loss=LossConfig(**loss))
+        return cls(**data, loss=LossConfig.from_dict(data.pop("loss", {})))
 
     def make_buffer(self) -> ReplayBuffer:
         """An empty replay buffer with this configuration's settings (in memory)."""
@@ -379,16 +376,17 @@ class Learner:
         index = self.frames_seen if index is None else int(index)
         self.frames_seen += 1
         decision = self.gate.offer(frame)
+        result = StepResult(
+            index=index,
+            kept=decision.keep,
+            distance_m=decision.distance_m,
+            pose=np.eye(4),
+            T_world_cam=self.T_world_cam,
+            buffer_size=len(self.buffer),
+        )
         if not decision.keep:
-            return StepResult(
-                index=index,
-                kept=False,
-                distance_m=decision.distance_m,
-                pose=np.eye(4),
-                T_world_cam=self.T_world_cam,
-                buffer_size=len(self.buffer),
-                seconds={"total": time.perf_counter() - start},
-            )
+            result.seconds = {"total": time.perf_counter() - start}
+            return result
         small = resize_frame(frame, self.height, self.width)
         kept = _Kept(
             index,
@@ -399,14 +397,6 @@ class Learner:
         )
         self._history = [*self._history[-2:], kept]
         seconds = {"prepare": time.perf_counter() - start}
-        result = StepResult(
-            index=index,
-            kept=True,
-            distance_m=decision.distance_m,
-            pose=np.eye(4),
-            T_world_cam=self.T_world_cam,
-            buffer_size=len(self.buffer),
-        )
         if len(self._history) == 1:
             pose = np.eye(4)
         elif len(self._history) == 2 or not self.config.adapt:

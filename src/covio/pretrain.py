@@ -115,13 +115,11 @@ class PretrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PretrainConfig:
         data = dict(data)
-        loss = dict(data.pop("loss", {}))
-        if "scales" in loss:
-            loss["scales"] = tuple(loss["scales"])
+        loss = LossConfig.from_dict(data.pop("loss", {}))
         for key in ("domains", "seeds"):
             if key in data:
                 data[key] = tuple(data[key])
-        return cls(**data, loss=LossConfig(**loss))
+        return cls(**data, loss=loss)
 
 
 # ---------------------------------------------------------------- data

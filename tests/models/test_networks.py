@@ -141,3 +141,18 @@ def test_model_config_round_trip_and_validation() -> None:
         ModelConfig(height=100)
     with pytest.raises(ValueError, match="backbone"):
         ModelConfig(backbone="vgg")
+
+
+def test_depth_to_disp_inverts_disp_to_depth() -> None:
+    from covio.models.depth import depth_to_disp, disp_to_depth
+
+    for max_depth in (None, 80.0):
+        for depth in (0.5, 10.0, 79.0):
+            disp = depth_to_disp(depth, 0.1, max_depth)
+            assert 0 < disp < 1
+            back = disp_to_depth(torch.tensor(disp, dtype=torch.float64), 0.1, max_depth)
+            assert back.item() == pytest.approx(depth, rel=1e-12)
+    with pytest.raises(ValueError, match="outside the depth range"):
+        depth_to_disp(0.05, 0.1, None)
+    with pytest.raises(ValueError, match="outside the depth range"):
+        depth_to_disp(80.0, 0.1, 80.0)

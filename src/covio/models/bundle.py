@@ -11,7 +11,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from covio.models.depth import DepthDecoder, disp_to_depth
+from covio.models.depth import DepthDecoder, depth_to_disp, disp_to_depth
 from covio.models.encoder import BACKBONES, ResnetEncoder
 from covio.models.pose import POSE_SCALE, PoseDecoder
 
@@ -123,15 +123,11 @@ class Networks(nn.Module):
             pose_head_gain: factor on the pose head's initial weights.
         """
         if initial_depth_m is not None:
-            lo, hi = self.config.min_depth_m, self.config.max_depth_m
-            if not initial_depth_m > lo or (hi is not None and not initial_depth_m < hi):
-                raise ValueError(
-                    f"initial_depth_m: {initial_depth_m} is outside the depth range ({lo}, {hi})"
-                )
-            if hi is None:
-                disp = lo / initial_depth_m
-            else:
-                disp = (1 / initial_depth_m - 1 / hi) / (1 / lo - 1 / hi)
+            cfg = self.config
+            try:
+                disp = depth_to_disp(initial_depth_m, cfg.min_depth_m, cfg.max_depth_m)
+            except ValueError as error:
+                raise ValueError(f"initial_depth_m: {error}") from None
             bias = math.log(disp / (1 - disp))
             for s in self.depth_decoder.scales:
                 getattr(self.depth_decoder, f"dispconv_{s}").conv.bias.fill_(bias)

@@ -14,7 +14,15 @@ from torch import Tensor, nn
 
 from covio.models.encoder import ResnetEncoder
 
-__all__ = ["DECODER_CHANNELS", "Conv3x3", "ConvBlock", "DepthDecoder", "DepthNet", "disp_to_depth"]
+__all__ = [
+    "DECODER_CHANNELS",
+    "Conv3x3",
+    "ConvBlock",
+    "DepthDecoder",
+    "DepthNet",
+    "depth_to_disp",
+    "disp_to_depth",
+]
 
 DECODER_CHANNELS = (16, 32, 64, 128, 256)
 
@@ -126,3 +134,12 @@ def disp_to_depth(disp: Tensor, min_depth: float = 0.1, max_depth: float | None 
         raise ValueError(f"max_depth ({max_depth}) must exceed min_depth ({min_depth})")
     min_disp, max_disp = 1.0 / max_depth, 1.0 / min_depth
     return 1.0 / (min_disp + (max_disp - min_disp) * disp)
+
+
+def depth_to_disp(depth: float, min_depth: float = 0.1, max_depth: float | None = None) -> float:
+    """The sigmoid disparity in ``(0, 1)`` that :func:`disp_to_depth` maps to ``depth``."""
+    if not depth > min_depth or (max_depth is not None and not depth < max_depth):
+        raise ValueError(f"depth {depth} is outside the depth range ({min_depth}, {max_depth})")
+    if max_depth is None:
+        return min_depth / depth
+    return (1 / depth - 1 / max_depth) / (1 / min_depth - 1 / max_depth)
