@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -14,9 +16,9 @@ import pytest
 import torch
 
 from covio.data.frame import Frame, Imu
-from covio.data.gating import DistanceGate, imu_distance_m
+from covio.data.gating import DistanceGate, gate_sequence, imu_distance_m
 from covio.models.bundle import ModelConfig, Networks
-from covio.online import OnlineConfig
+from covio.online import Learner, OnlineConfig
 from covio.realtime import (
     LearnerSettings,
     Predictor,
@@ -30,6 +32,20 @@ from covio.realtime.learner import LearnerProcess
 from covio.realtime.playback import play
 
 H, W = 64, 192
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
+KITTI_EXCERPT = SHARED / "kitti_odometry_excerpt"
+needs_kitti_excerpt = pytest.mark.skipif(
+    not KITTI_EXCERPT.is_dir(), reason=f"shared data not present ({KITTI_EXCERPT})"
+)
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread():
+    # On a shared 2-core machine two intra-op threads are many times slower than one.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")
@@ -49,6 +65,39 @@ def _frames(n: int, speed_mps: float = 5.0, rate_hz: float = 10.0, seed: int = 0
         image = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
         frames.append(Frame(image, t, K, Imu(ts, np.full(ts.size, speed_mps))))
     return frames
+
+
+def _varying_speed(frames: list[Frame], mean_mps: float) -> list[Frame]:
+    """The same frames with a speed that varies along the drive (so the gate drops some frames
+    and every gate distance differs)."""
+    return [
+        dataclasses.replace(
+            f,
+            imu=Imu(
+                f.imu.timestamps_s,
+                mean_mps * (1.0 + 0.8 * np.sin(2.0 * f.imu.timestamps_s)),
+            ),
+        )
+        for f in frames
+    ]
+
+
+def _check_triplets(
+    triplets: Sequence[tuple[int, ...]],
+    distances: Sequence[tuple[float, ...]],
+    kept: list[tuple[int, float]],
+    rel: float = 1e-9,
+) -> None:
+    """Every triplet is three consecutive kept frames and its distances are the gate's."""
+    position = {index: p for p, (index, _) in enumerate(kept)}
+    gate_distance = dict(kept)
+    for triplet, pair in zip(triplets, distances, strict=True):
+        assert all(i in position for i in triplet), (triplet, kept)
+        p = position[triplet[2]]
+        assert p >= 2 and tuple(i for i, _ in kept[p - 2 : p + 1]) == triplet
+        assert pair == pytest.approx(
+            (gate_distance[triplet[1]], gate_distance[triplet[2]]), rel=rel, abs=1e-12
+        )
 
 
 def _pid_exists(pid: int) -> bool:
@@ -218,17 +267,16 @@ def test_learner_skips_publishes_every_k_survives_crash_and_leaves_no_process(
         assert [e.index for e in got if e is not None] == list(range(25))
         assert odometry.get() is None
         assert all(np.isfinite(e.pose).all() for e in result.estimates)
-        # Slowed down, the learner skips: it took far fewer frames than were pushed.
+        # Slowed down, the learner skips update steps: it took far fewer triplets than formed
+        # (every frame is kept, 0.5 m apart: frames 2..24 each complete one).
         reports = result.reports
-        assert result.skipped > 0 and len(reports) + result.skipped >= 24
-        assert sum(r.skipped_before for r in reports) <= result.skipped
+        assert result.triplets == 23 and len(result.kept_distances_m) == 25
+        assert result.skipped > 0 and len(reports) + result.skipped == 23
+        assert sum(r.skipped_before for r in reports) == result.skipped
         assert any(r.skipped_before > 0 for r in reports)
-        # Skipped frames' IMU counts: a taken frame after skips carries their distance.
-        after_skip = [r for r in reports if r.skipped_before > 0 and r.distance_m > 0]
-        assert after_skip and all(
-            r.distance_m == pytest.approx(0.5 * (r.skipped_before + 1), rel=1e-6)
-            for r in after_skip
-        )
+        # ...but every update is on three consecutive frames 0.5 m apart, never a wide baseline.
+        assert all(r.triplet == (r.index - 2, r.index - 1, r.index) for r in reports)
+        assert all(r.distances_m == pytest.approx((0.5, 0.5), rel=1e-9) for r in reports)
         # Publication every K adapted steps, and the predictor follows.
         adapted = [r for r in reports if r.adapted]
         assert len(adapted) >= k + 1  # at least one publication and a step after it
@@ -306,8 +354,149 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
     log = read_log(folder / "log.csv")
     assert len(log["frame"]) == 16 and np.all(log["latency_s"] > 0)
     took = log["learner_took"] == 1
-    assert took.sum() < 16 and np.nansum(log["learner_skipped_before"]) > 0
-    assert np.all(np.diff(log["weights_version"]) >= 0)
     metrics = json.loads((folder / "metrics.json").read_text())
-    assert metrics["learner_skipped"] == 16 - took.sum() and "t_err_percent" in metrics
+    assert metrics["learner_triplets"] == np.sum(log["learner_kept"] == 1) - 2
+    assert took.sum() < metrics["learner_triplets"] and np.nansum(log["learner_skipped_before"]) > 0
+    assert metrics["learner_skipped"] == metrics["learner_triplets"] - took.sum()
+    assert metrics["learner_adapted_fraction"] == pytest.approx(
+        np.sum(log["learner_adapted"] == 1) / metrics["learner_triplets"]
+    )
+    kept_frames = np.flatnonzero(log["learner_kept"] == 1).tolist()
+    for i in np.flatnonzero(took):
+        triplet = [int(log[f"learner_triplet_{k}"][i]) for k in range(3)]
+        p = kept_frames.index(int(i))
+        assert triplet == kept_frames[p - 2 : p + 1]
+    assert np.all(np.diff(log["weights_version"]) >= 0)
+    assert "t_err_percent" in metrics
     assert not mp.active_children()
+
+
+# ---------------------------------------------------------------------- triplets of the learner
+def _copy(nets: Networks) -> Networks:
+    copy = Networks(nets.config)
+    copy.load_state_dict(nets.state_dict())
+    return copy
+
+
+def test_adapt_triplet_is_the_synchronous_step_on_the_same_triplet(nets: Networks) -> None:
+    config = OnlineConfig(update_cycles=2, batch_size=2, min_distance_m=0.3, threshold=1.01)
+    frames = _varying_speed(_frames(7), 2.0)
+    kept = list(gate_sequence(frames, config.min_distance_m))
+    assert 4 <= len(kept) < 7  # the gate drops some frames
+    base = _copy(nets)
+    sync, given = Learner(_copy(base), config), Learner(_copy(base), config)
+    sync.begin_sequence("s")
+    given.begin_sequence("s")
+    adapted = {r.index: r for r in (sync.step(f, i) for i, f in enumerate(frames)) if r.adapted}
+    assert sorted(adapted) == [i for i, _, _ in kept[2:]]
+    for p in range(2, len(kept)):
+        (a, fa, _), (b, fb, db), (c, fc, dc) = kept[p - 2 : p + 1]
+        triplet = (fa, fb, fc)
+        result = given.adapt_triplet(
+            (a, b, c),
+            np.stack([f.image for f in triplet]),
+            np.stack([f.intrinsics for f in triplet]),
+            (db, dc),
+        )
+        expected = adapted[c]
+        assert result.index == c and result.adapted and result.key == expected.key
+        assert result.losses == expected.losses and result.first_loss == expected.first_loss
+        assert (result.added, result.replay_samples) == (expected.added, expected.replay_samples)
+        np.testing.assert_array_equal(result.pose, expected.pose)
+    assert given.updates == sync.updates > 0
+    assert given.buffer.keys() == sync.buffer.keys()
+    for (name, x), y in zip(
+        given.nets.state_dict().items(), sync.nets.state_dict().values(), strict=True
+    ):
+        assert torch.equal(x, y), name
+
+
+def test_adapt_triplet_names_the_frames_of_bad_input(nets: Networks) -> None:
+    learner = Learner(_copy(nets), OnlineConfig(update_cycles=1, batch_size=1))
+    images = np.zeros((3, H, W, 3), np.uint8)
+    K = _frames(1)[0].intrinsics
+    with pytest.raises(ValueError, match=r"frames 4, 5, 6\): images: .*\(3, 64, 192, 3\)"):
+        learner.adapt_triplet((4, 5, 6), images[:, ::2], K, (0.3, 0.3))
+    with pytest.raises(ValueError, match="indices: expected 3 increasing"):
+        learner.adapt_triplet((4, 4, 6), images, K, (0.3, 0.3))
+    with pytest.raises(ValueError, match=r"frames 4, 5, 6\): distances_m"):
+        learner.adapt_triplet((4, 5, 6), images, K, (0.3, float("nan")))
+    with pytest.raises(ValueError, match=r"frames 4, 5, 6\): intrinsics"):
+        learner.adapt_triplet((4, 5, 6), images, K[:2], (0.3, 0.3))
+    assert learner.updates == 0 and len(learner.buffer) == 0
+
+
+@pytest.mark.slow
+def test_slowed_learner_trains_on_consecutive_kept_triplets_with_the_gate_distances(
+    nets: Networks,
+) -> None:
+    config = OnlineConfig(update_cycles=1, batch_size=2, min_distance_m=0.3)
+    frames = _varying_speed(_frames(40), 2.0)
+    kept = [(i, d) for i, _, d in gate_sequence(frames, config.min_distance_m)]
+    assert 10 < len(kept) < 40  # the gate drops some frames
+    settings = LearnerSettings(online=config, extra_delay_s=0.3)
+    odometry = RealtimeOdometry(nets, RealtimeConfig(learner=settings)).start()
+    try:
+        result = play(odometry, frames, rate_hz=10.0, drain_s=10.0)
+    finally:
+        odometry.stop()
+    # The main process's gate is an independent gate's, frame by frame.
+    assert result.kept_distances_m == pytest.approx(dict(kept), rel=1e-12)
+    assert result.triplets == len(kept) - 2
+    # Slowed down, it skipped update steps, and yet every update it made is on three
+    # consecutive kept frames with the distances the gate measured.
+    reports = result.reports
+    assert result.skipped > 0 and len(reports) >= 3
+    assert len(reports) + result.skipped == result.triplets
+    _check_triplets([r.triplet for r in reports], [r.distances_m for r in reports], kept)
+    assert all(a.index < b.index for a, b in itertools.pairwise(reports))
+    # The replay buffer only saw triplets trained on (one offer each).
+    assert reports[-1].buffer_size <= len(reports)
+    metrics = result.metrics()
+    fraction = metrics["learner_adapted_fraction"]
+    assert isinstance(fraction, float) and 0 < fraction < 1
+    assert fraction == pytest.approx(len(reports) / result.triplets)
+    # The log says which triplet each update used.
+    log = result.log()
+    took = np.flatnonzero(log["learner_took"] == 1)
+    assert took.tolist() == [r.index for r in reports]
+    for i, r in zip(took, reports, strict=True):
+        assert tuple(int(log[f"learner_triplet_{k}"][i]) for k in range(3)) == r.triplet
+    assert np.flatnonzero(log["learner_kept"] == 1).tolist() == [i for i, _ in kept]
+
+
+@pytest.mark.slow
+@pytest.mark.needs_shared
+@needs_kitti_excerpt
+def test_covio_run_async_on_the_kitti_excerpt_logs_consecutive_triplets(
+    nets: Networks, tmp_path: Path
+) -> None:
+    import warnings
+
+    from covio.cli import main
+    from covio.data.kitti import KittiSequence
+    from covio.evaluation.rundir import read_log
+    from covio.models.checkpoint import save_checkpoint
+
+    save_checkpoint(nets, tmp_path / "ckpt")
+    argv = ["run", "--async", "--checkpoint", str(tmp_path / "ckpt"), "--run", str(tmp_path)]
+    argv += ["--cycles", "1", "--batch-size", "2", "--lengths", "10,20", "--no-weights"]
+    argv += ["--learner-delay", "0.2", "--nominal-rate-hz", "10", "--speed-from-poses"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # speed from the ground-truth poses
+        assert main([*argv, str(KITTI_EXCERPT)]) == 0
+        sequence = KittiSequence(KITTI_EXCERPT, "06", nominal_rate_hz=10, speed_from_poses=True)
+    kept = [(i, d) for i, _, d in gate_sequence(list(sequence), 0.2)]
+    assert len(kept) == 51  # ~1.2 m between frames
+    (folder,) = [p for p in tmp_path.iterdir() if p.is_dir() and p.name != "ckpt"]
+    log = read_log(folder / "log.csv")
+    metrics = json.loads((folder / "metrics.json").read_text())
+    took = np.flatnonzero(log["learner_took"] == 1)
+    assert metrics["learner_triplets"] == 49 and 3 <= took.size < 49
+    assert metrics["learner_skipped"] == 49 - took.size
+    assert metrics["learner_adapted_fraction"] == pytest.approx(took.size / 49)
+    triplets = [tuple(int(log[f"learner_triplet_{k}"][i]) for k in range(3)) for i in took]
+    distances = [(log["learner_distance_0_m"][i], log["learner_distance_1_m"][i]) for i in took]
+    _check_triplets(triplets, distances, kept, rel=1e-6)  # the log holds 9 digits
+    assert all(1.0 < d < 1.5 for pair in distances for d in pair)
+    assert np.isfinite(metrics["t_err_percent"])

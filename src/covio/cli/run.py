@@ -25,11 +25,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "With --async: frames are pushed at their recorded rate (or --rate) to the real-time "
             "predictor (PoseNet, latest published weights) while the learner adapts in a "
-            "separate process on the newest frame, skipping the ones that arrive while it is "
-            "busy. Without --async: the synchronous learner, frame by frame (no schedule). "
+            "separate process on the newest triplet of consecutive kept frames (gated here, on "
+            "every frame), skipping the update steps that arrive while it is busy. Without "
+            "--async: the synchronous learner, frame by frame (no schedule). "
             "RUN/NN_name/ gets what `covio adapt` writes (trajectories KITTI/TUM, ground truth, "
             "log.csv, metrics.json, weights/, buffer/) plus, per frame, the predictor's latency, "
-            "the weights version used and the learner's skipped-frame counts. Sequences run in "
+            "the weights version used and the triplet the learner trained on "
+            "(learner_triplet_0/1/2); metrics.json has the adapted fraction. Sequences run in "
             "order, the learner's state carried from one to the next; a run is not resumable."
         ),
     )
@@ -158,8 +160,8 @@ def _run_async(
         result = play(odometry, frames, rate_hz=args.rate, drain_s=args.drain)
     finally:
         odometry.stop(save_to=run_dir / folder if online.adapt else None)
-    # The step in flight at the end reports during stop(); the frame left waiting is skipped.
-    result.reports, result.skipped = odometry.learner_reports, odometry.skipped_frames
+    # The step in flight at the end reports during stop(); the triplet left waiting is skipped.
+    result.reports, result.skipped = odometry.learner_reports, odometry.skipped_steps
     gt = None
     if all(f.pose is not None for f in frames):
         gt = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
@@ -221,7 +223,8 @@ def _print_summary(folder: str, metrics: dict[str, Any]) -> None:
         print(
             f"{folder}: {metrics['frames']} frames, latency p50 "
             f"{1e3 * metrics['latency_p50_s']:.1f} ms p95 {1e3 * metrics['latency_p95_s']:.1f} ms, "
-            f"learner took {metrics['learner_frames']} (skipped {metrics['learner_skipped']}), "
+            f"learner adapted on {metrics['learner_adapted_steps']} of "
+            f"{metrics['learner_triplets']} triplets (skipped {metrics['learner_skipped']}), "
             f"weights v{metrics['final_weights_version']}{errors}"
         )
     else:

@@ -3,9 +3,10 @@
 * :mod:`covio.realtime.channel`: tear-free weight transfer (versioned double buffer in shared
   memory).
 * :mod:`covio.realtime.predictor`: PoseNet on every frame with the latest published weights.
-* :mod:`covio.realtime.learner`: the synchronous learner's step in a spawned process, fed the
-  newest frame from a one-frame mailbox (frames that arrive while it is busy are skipped and
-  counted; their IMU still counts for its distance gate).
+* :mod:`covio.realtime.learner`: the synchronous learner's update step in a spawned process;
+  the distance gate runs in the main process on every frame, and the newest triplet of
+  consecutive kept frames waits in a mailbox of one (triplets that arrive while the learner is
+  busy are skipped as update steps and counted).
 * :mod:`covio.realtime.stream`: ``push`` / ``get``, the API a ROS node or camera driver wraps.
 * :mod:`covio.realtime.playback`: replay a recorded sequence at its real (or a given) rate.
 """

@@ -1,21 +1,26 @@
-"""The background learner: the synchronous learner's step in a separate (spawned) process.
+"""The background learner: the synchronous learner's update step in a separate (spawned) process.
 
-The main process keeps a *mailbox* of one frame. :meth:`LearnerProcess.offer` puts the newest
-frame there; a frame still waiting when a newer one arrives is *skipped* (counted) and its IMU
-samples are prepended to the newer frame's, so the learner's distance gate integrates the
-whole drive (the IMU of skipped frames still counts). A feeder thread hands the mailbox's frame
-to the learner as soon as it reports free, so the learner always learns from the newest data and
-no backlog builds up.
+The distance gate runs here, in the main process, on every frame offered
+(:meth:`LearnerProcess.offer`), and the last three kept frames (at network resolution) are kept
+here too. Every kept frame that completes a triplet of consecutive kept frames ``(t−2, t−1, t)``
+is an *update step*: the triplet, with its intrinsics and gate distances, goes to a *mailbox* of
+one. A triplet still waiting when a newer one arrives is replaced and counted as a *skipped*
+update step (frames the gate drops are no update steps at all). A feeder thread hands the
+mailbox's triplet to the learner as soon as it reports free, and the learner trains on exactly
+that triplet (:meth:`covio.online.Learner.adapt_triplet`): the same frames, distances and replay
+buffer update as the synchronous learner at frame ``t``, so every update sees the baseline the
+predictor sees, however long an update takes. The replay buffer only sees triplets trained on.
 
 Protocol over one :func:`multiprocessing.Pipe` (child → parent): ``_Ready`` once loaded,
-``_Done`` after every step, ``_Failed`` with the traceback before a crash exit, ``_Saved`` after
-a final save; (parent → child) ``_Job`` or ``_Stop``. The child exits when the pipe closes, so
-a dead parent never leaves it behind; the parent notices a dead child by the pipe's EOF.
+``LearnerReport`` after every step, ``_Failed`` with the traceback before a crash exit,
+``_Saved`` after a final save; (parent → child) ``_Job`` or ``_Stop``. The child exits when the
+pipe closes, so a dead parent never leaves it behind; the parent notices a dead child by the
+pipe's EOF.
 
 Every ``publish_every`` adapted steps the child publishes its decoders to the
 :class:`~covio.realtime.channel.WeightChannel`. A restarted learner starts from the base
-networks with the last published decoders (optimiser state, replay buffer, gate and triplet
-history start afresh, unless a saved state is given).
+networks with the last published decoders (optimiser state and replay buffer start afresh,
+unless a saved state is given); the gate and the kept frames live on in the main process.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ import numpy as np
 import torch
 
 from covio.data.frame import Frame, Imu
+from covio.data.gating import DistanceGate
 from covio.models.bundle import ModelConfig, Networks
 from covio.online import Learner, OnlineConfig
 from covio.realtime.channel import ChannelSpec, WeightChannel
@@ -78,7 +84,10 @@ def load_networks(source: str | Path) -> Networks:
 
 def merge_imu(first: Imu, second: Imu) -> Imu:
     """The samples of ``first`` followed by those of ``second`` (samples of ``second`` not
-    after the last of ``first`` are dropped, so timestamps stay strictly increasing)."""
+    after the last of ``first`` are dropped, so timestamps stay strictly increasing).
+
+    For callers that drop frames before a distance gate of their own; the learner process needs
+    it no more (its gate sees every frame)."""
     keep = second.timestamps_s > first.timestamps_s[-1]
 
     def cat(a: np.ndarray | None, b: np.ndarray | None) -> np.ndarray | None:
@@ -124,27 +133,28 @@ class LearnerSettings:
 
 @dataclass(frozen=True)
 class LearnerReport:
-    """What the learner did with one frame it took (sent back after its step).
+    """What the learner did with one triplet it took (sent back after its update step).
 
     Attributes:
-        index: the frame's index in the stream.
-        skipped_before: frames skipped (never seen by the learner) since the one it took
-            before this.
-        kept: passed the learner's distance gate; ``adapted``: ran its update cycles.
-        distance_m: IMU distance from the learner's previous kept frame.
+        index: the triplet's newest frame ``t`` (its index in the stream).
+        triplet: ``(t−2, t−1, t)``: the three consecutive kept frames it trained on, as the
+            learner held them (read back from its history after the step).
+        distances_m: ``(t−2 → t−1, t−1 → t)`` IMU gate distances it trained on (metres).
+        skipped_before: update steps (complete triplets) skipped since the one it took before.
+        adapted: ran its update cycles.
         losses: last cycle's loss terms (empty when not adapted).
-        seconds: wall time of the step (s), ``waited_s``: time the frame spent in the mailbox.
-        updates: optimiser steps so far; ``adapted_steps``: adapted frames so far.
+        seconds: wall time of the step (s), ``waited_s``: time the triplet spent in the mailbox.
+        updates: optimiser steps so far; ``adapted_steps``: adapted triplets so far.
         published_version: the version this step published, or ``None``.
         buffer_size: replay-buffer size after the step.
         finished_at_s: ``time.monotonic()`` of the parent when the report arrived.
     """
 
     index: int
+    triplet: tuple[int, int, int]
+    distances_m: tuple[float, float]
     skipped_before: int
-    kept: bool
     adapted: bool
-    distance_m: float
     losses: dict[str, float]
     seconds: float
     waited_s: float
@@ -155,11 +165,25 @@ class LearnerReport:
     finished_at_s: float = math.nan
 
 
+@dataclass(frozen=True)
+class _KeptFrame:
+    """A frame the main process's gate kept, at network resolution."""
+
+    index: int
+    image: np.ndarray  # (H, W, 3) uint8
+    intrinsics: np.ndarray  # (3, 3) pixels
+    distance_m: float  # IMU distance from the previous kept frame
+
+
 # ---------------------------------------------------------------------- messages
 @dataclass(frozen=True)
 class _Job:
-    index: int
-    frame: Frame
+    """One update step: a triplet of consecutive kept frames."""
+
+    triplet: tuple[int, int, int]
+    images: np.ndarray  # (3, H, W, 3) uint8, oldest first
+    intrinsics: np.ndarray  # (3, 3, 3)
+    distances_m: tuple[float, float]  # t−2 → t−1, t−1 → t
     skipped_before: int
     waited_s: float
 
@@ -173,6 +197,8 @@ class _Stop:
 class _Ready:
     pid: int
     resumed_version: int
+    height: int
+    width: int
 
 
 @dataclass(frozen=True)
@@ -211,7 +237,7 @@ def _learner_main(
         if state_path is not None:  # a saved learner (weights, optimiser, buffer) continues
             _load_state(learner, Path(state_path))
             learner.begin_sequence(settings.sequence_name)
-        conn.send(_Ready(os.getpid(), version))
+        conn.send(_Ready(os.getpid(), version, nets.config.height, nets.config.width))
         adapted_steps = 0
         while True:
             message = conn.recv()
@@ -222,7 +248,7 @@ def _learner_main(
                 break
             job: _Job = message
             start = time.perf_counter()
-            result = learner.step(job.frame, job.index)
+            result = learner.adapt_triplet(job.triplet, job.images, job.intrinsics, job.distances_m)
             if settings.extra_delay_s > 0:
                 time.sleep(settings.extra_delay_s)
             published_version = None
@@ -230,13 +256,15 @@ def _learner_main(
                 adapted_steps += 1
                 if adapted_steps % settings.publish_every == 0:
                     published_version = channel.publish(_decoder_state(nets, channel))
+            # What it trained on, read back from the learner rather than echoed from the job.
+            history = learner.state_dict()["history"]
             conn.send(
                 LearnerReport(
-                    index=job.index,
+                    index=result.index,
+                    triplet=(history[0]["index"], history[1]["index"], history[2]["index"]),
+                    distances_m=(history[1]["distance_m"], history[2]["distance_m"]),
                     skipped_before=job.skipped_before,
-                    kept=result.kept,
                     adapted=result.adapted,
-                    distance_m=result.distance_m,
                     losses=dict(result.losses),
                     seconds=time.perf_counter() - start,
                     waited_s=job.waited_s,
@@ -285,7 +313,8 @@ def _load_state(learner: Learner, directory: Path) -> None:
 
 
 class LearnerProcess:
-    """Owns the learner process, its mailbox and the feeder thread (see the module docstring).
+    """Owns the learner process, the distance gate, the mailbox and the feeder thread (see the
+    module docstring).
 
     Args:
         source: the networks to start from: a checkpoint directory or a :func:`save_networks`
@@ -293,6 +322,11 @@ class LearnerProcess:
         channel: the weight channel, created by the caller (it outlives learner restarts).
         settings: how the learner runs.
         on_report: optional callback for every :class:`LearnerReport` (feeder thread).
+
+    Counters (update steps are kept frames that complete a triplet): ``frames`` offered,
+    ``kept_distances_m`` (kept frame index → IMU distance from the previous kept one),
+    ``triplets`` (update steps), ``taken`` (handed to the learner), ``skipped`` (replaced in the
+    mailbox or left there at the stop: never trained on).
     """
 
     def __init__(
@@ -311,9 +345,15 @@ class LearnerProcess:
         self.status: Status = "stopped"
         self.exitcode: int | None = None
         self.pid: int | None = None
-        self.skipped = 0  # frames that never reached the learner
-        self.taken = 0  # frames handed to the learner
+        self.gate = DistanceGate(settings.online.min_distance_m)
+        self.frames = 0
+        self.kept_distances_m: dict[int, float] = {}
+        self.triplets = 0
+        self.skipped = 0
+        self.taken = 0
         self.restarts = 0
+        self.resolution: tuple[int, int] | None = None  # (H, W) of the networks, once loaded
+        self._kept: list[_KeptFrame] = []
         self._ctx = mp.get_context("spawn")
         self._process: Any = None
         self._conn: Connection | None = None
@@ -421,24 +461,58 @@ class LearnerProcess:
         self.stop()
 
     # ------------------------------------------------------------------ frames
-    def offer(self, frame: Frame, index: int) -> None:
-        """Put the newest frame in the mailbox (never blocks on the learner)."""
+    @property
+    def adapted_fraction(self) -> float:
+        """Adapted update steps / update steps offered (NaN before the first triplet)."""
+        adapted = sum(1 for r in self.reports if r.adapted)
+        return adapted / self.triplets if self.triplets else math.nan
+
+    def offer(self, frame: Frame, index: int) -> bool:
+        """Gate the next frame (in temporal order, at network resolution) and, when it completes
+        a triplet of consecutive kept frames, put that triplet in the mailbox (never blocks on
+        the learner). Returns whether the gate kept the frame."""
+        image = np.asarray(frame.image)
+        if self.resolution is not None and (
+            image.shape != (*self.resolution, 3) or image.dtype != np.uint8
+        ):
+            raise ValueError(
+                f"offer: frame {index}: image: expected uint8 ({self.resolution[0]}, "
+                f"{self.resolution[1]}, 3) at network resolution, got {image.dtype} {image.shape}"
+            )
+        decision = self.gate.offer(frame)
+        self.frames += 1
+        if not decision.keep:
+            return False
+        image = np.ascontiguousarray(image)
+        kept = _KeptFrame(
+            int(index), image, np.asarray(frame.intrinsics, np.float64), decision.distance_m
+        )
+        self.kept_distances_m[kept.index] = kept.distance_m
+        self._kept = [*self._kept[-2:], kept]
+        if len(self._kept) < 3:
+            return True
+        first, centre, current = self._kept
+        job = _Job(
+            triplet=(first.index, centre.index, current.index),
+            images=np.stack([k.image for k in self._kept]),
+            intrinsics=np.stack([k.intrinsics for k in self._kept]),
+            distances_m=(centre.distance_m, current.distance_m),
+            skipped_before=0,
+            waited_s=0.0,
+        )
         with self._cond:
-            now = time.monotonic()
+            self.triplets += 1
             if self._pending is not None:
                 self.skipped += 1
                 self._skipped_since_taken += 1
-                if self.status in ("starting", "running"):
-                    frame = dataclasses.replace(
-                        frame, imu=merge_imu(self._pending.frame.imu, frame.imu)
-                    )
-            else:
-                self._pending_since = now
-            self._pending = _Job(index, frame, self._skipped_since_taken, 0.0)
+            self._pending = dataclasses.replace(job, skipped_before=self._skipped_since_taken)
+            self._pending_since = time.monotonic()
             self._cond.notify_all()
+        return True
 
     def wait_idle(self, timeout_s: float = 60.0) -> bool:
-        """Wait until the mailbox is empty and the learner is free (or dead)."""
+        """Wait until the mailbox is empty and the learner is free (or dead); ``False`` on
+        timeout."""
         deadline = time.monotonic() + timeout_s
         with self._cond:
             while self.status in ("starting", "running") and (
@@ -451,7 +525,7 @@ class LearnerProcess:
         return True
 
     def drop_pending(self) -> bool:
-        """Discard the frame waiting in the mailbox (counted as skipped); ``True`` if any."""
+        """Discard the triplet waiting in the mailbox (counted as skipped); ``True`` if any."""
         with self._cond:
             if self._pending is None:
                 return False
@@ -462,7 +536,7 @@ class LearnerProcess:
 
     # ------------------------------------------------------------------ feeder thread
     def _next_job(self, conn: Connection) -> _Job | _Stop:
-        """Wait for a frame in the mailbox (or a stop); meanwhile watch the pipe, which only
+        """Wait for a triplet in the mailbox (or a stop); meanwhile watch the pipe, which only
         becomes readable while the learner idles if it died (EOF)."""
         while True:
             with self._cond:
@@ -491,6 +565,7 @@ class LearnerProcess:
                 message = conn.recv()
                 if isinstance(message, _Ready):
                     with self._cond:
+                        self.resolution = (message.height, message.width)
                         self.status = "running"
                         self._busy = False
                         self._cond.notify_all()

@@ -6,8 +6,9 @@
 ...     estimate = odo.get()                                      # or from another thread
 
 ``push`` runs the predictor in the caller's thread (resize once, weight swap if a newer version
-is published, PoseNet) and hands the frame to the learner's mailbox without waiting; the
-learner runs in its own process. ``get`` returns the estimates in push order.
+is published, PoseNet) and the learner's distance gate; a kept frame that completes a triplet of
+consecutive kept frames puts that triplet in the learner's mailbox without waiting; the learner
+runs in its own process. ``get`` returns the estimates in push order.
 """
 
 from __future__ import annotations
@@ -185,9 +186,21 @@ class RealtimeOdometry:
         return [] if self.learner is None else list(self.learner.reports)
 
     @property
-    def skipped_frames(self) -> int:
-        """Frames the learner never saw (replaced in its mailbox by a newer one)."""
+    def skipped_steps(self) -> int:
+        """Update steps (triplets) the learner never trained on (replaced in its mailbox by a
+        newer one, or left there at the stop)."""
         return 0 if self.learner is None else self.learner.skipped
+
+    @property
+    def learner_triplets(self) -> int:
+        """Update steps offered: kept frames that completed a triplet of consecutive kept
+        frames (the learner's gate runs here, on every frame)."""
+        return 0 if self.learner is None else self.learner.triplets
+
+    @property
+    def learner_kept_distances_m(self) -> dict[int, float]:
+        """Frames the learner's gate kept: index → IMU distance from the previous kept frame."""
+        return {} if self.learner is None else dict(self.learner.kept_distances_m)
 
     # ------------------------------------------------------------------ frames
     def push(
