@@ -199,6 +199,9 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=3, help="asynchronous runs per domain")
     parser.add_argument("--learner-threads", type=int, default=1)
+    parser.add_argument(
+        "--precision", default=None, help="OnlineConfig.precision (fp32, bf16); default: its own"
+    )
     parser.add_argument("--skip-kitti", action="store_true")
     parser.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "realtime_accuracy.json"
@@ -209,6 +212,10 @@ def main() -> None:
     online = OnlineConfig(
         batch_size=args.batch_size, update_cycles=args.cycles, loss=loss_config_for(cfg)
     )
+    if args.precision is not None:
+        if "precision" not in {f.name for f in dataclasses.fields(OnlineConfig)}:
+            parser.error("--precision: this covio's OnlineConfig has no precision setting")
+        online = dataclasses.replace(online, precision=args.precision)
     results: dict[str, object] = {
         "checkpoint": "shipped" if args.checkpoint is None else str(args.checkpoint),
         "resolution": f"{cfg.width}x{cfg.height}",
