@@ -13,6 +13,7 @@ from covio.batch import TripletBatch
 from covio.geometry import matrix_to_pose_vector, pose_vector_to_matrix, warp
 from covio.losses import (
     LossConfig,
+    box_mean3,
     identity_losses,
     prepare_loss_context,
     reprojection_loss,
@@ -88,10 +89,11 @@ def _disparities_from_depth(depth: torch.Tensor, scales: tuple[int, ...], min_de
 
 
 # ---------------------------------------------------------------- photometric pieces
-def test_ssim_brute_force() -> None:
+@pytest.mark.parametrize("fused", [True, False])
+def test_ssim_brute_force(fused: bool) -> None:
     torch.manual_seed(0)
     x, y = torch.rand(1, 2, 5, 6, dtype=torch.float64), torch.rand(1, 2, 5, 6, dtype=torch.float64)
-    got = ssim_dissimilarity(x, y)
+    got = ssim_dissimilarity(x, y, fused=fused)
     px = F.pad(x, (1, 1, 1, 1), mode="reflect")[0]
     py = F.pad(y, (1, 1, 1, 1), mode="reflect")[0]
     for c in range(2):
@@ -319,15 +321,71 @@ def test_full_mask_equals_no_mask_and_mask_restricts() -> None:
     torch.testing.assert_close(a.photometric, b.photometric)
 
 
-def test_loss_gradcheck() -> None:
+def test_box_mean3_equals_pooling_of_the_reflected_image() -> None:
+    x = torch.rand(2, 3, 7, 9, dtype=torch.float64)
+    expected = F.avg_pool2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), 3, 1)
+    torch.testing.assert_close(box_mean3(x), expected, rtol=0, atol=1e-15)
+    assert box_mean3(torch.full((1, 1, 4, 5), 0.3)).sub(0.3).abs().max() < 1e-7
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize("masked", [False, True])
+def test_fused_loss_equals_reference_formulation(dtype: torch.dtype, masked: bool) -> None:
+    """All scales in one batched warp with the target's SSIM statistics precomputed against
+    the reference formulation (scale by scale, pooling box means): the same terms and
+    gradients, to float64 rounding and to float32 rounding."""
+    batch, _, _ = planar_triplet(16, 32)
+    batch = _double(TripletBatch.collate([batch, batch]))
+    if dtype == torch.float32:
+        batch = dataclasses.replace(
+            batch,
+            images=batch.images.float(),
+            intrinsics=batch.intrinsics.float(),
+            distances_m=batch.distances_m.float(),
+        )
+    if masked:
+        mask = torch.rand(2, 1, 16, 32, generator=torch.Generator().manual_seed(3)) > 0.3
+        batch = dataclasses.replace(batch, mask=mask)
+    config = LossConfig(scales=(0, 1, 2))
+    disps, aa, t = _random_outputs(batch, config.scales, dtype, seed=4)
+    terms, grads = [], []
+    for fused in (True, False):
+        inputs = [x.clone().requires_grad_() for x in (*disps, aa, t)]
+        out = self_supervised_loss(
+            batch,
+            inputs[:3],
+            inputs[3],
+            inputs[4],
+            config,
+            generator=torch.Generator().manual_seed(9),
+            fused=fused,
+        )
+        out.total.backward()
+        terms.append(out)
+        grads.append([x.grad for x in inputs])
+    tol = {"rtol": 1e-10, "atol": 1e-12} if dtype == torch.float64 else {"rtol": 1e-5, "atol": 1e-7}
+    for name in ("per_sample", "photometric", "smoothness", "velocity"):
+        torch.testing.assert_close(getattr(terms[0], name), getattr(terms[1], name), **tol)
+    for ga, gb in zip(grads[0], grads[1], strict=True):
+        scale = float(gb.abs().max())
+        assert scale > 0
+        torch.testing.assert_close(
+            ga, gb, rtol=0, atol=scale * (1e-9 if dtype == torch.float64 else 1e-4)
+        )
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_loss_gradcheck(fused: bool) -> None:
     batch, _, _ = planar_triplet(8, 16)
     batch = _double(batch)
     config = LossConfig(scales=(0, 1), automask=False)
     disps, aa, t = _random_outputs(batch, config.scales, torch.float64, seed=2)
-    ctx = prepare_loss_context(batch, config)
+    ctx = prepare_loss_context(batch, config, fused=fused)
 
     def f(d0, d1, aa_, t_):
-        return self_supervised_loss(batch, [d0, d1], aa_, t_, config, context=ctx).total
+        return self_supervised_loss(
+            batch, [d0, d1], aa_, t_, config, context=ctx, fused=fused
+        ).total
 
     inputs = tuple(x.clone().requires_grad_() for x in (*disps, aa, t))
     assert torch.autograd.gradcheck(f, inputs, atol=1e-5)

@@ -74,19 +74,54 @@ def test_frozen_parts_bit_identical_decoders_change(networks, frames):
     assert all(not p.requires_grad for m in bn for p in m.parameters())
 
 
+def _assert_same_run_up_to_rounding(a: tuple, b: tuple, start: dict) -> None:
+    """Two runs of the learner that should differ only by float rounding.
+
+    Weights are compared by their updates: Adam's step is about ``lr · sign(g)`` for
+    parameters whose gradient is near zero, so rounding can flip single steps there; the
+    update as a whole must agree within 5 % (measured 0.3–1.2 %), and the losses and poses,
+    which those parameters hardly move, much closer.
+    """
+    (w_a, p_a, r_a), (w_b, p_b, r_b) = a, b
+    diff = sum(float(((w_a[k] - w_b[k]) ** 2).sum()) for k in w_a) ** 0.5
+    update = sum(float(((w_a[k] - start[k]) ** 2).sum()) for k in w_a) ** 0.5
+    assert update > 1e-3  # the decoders learned
+    assert diff / update < 0.05
+    np.testing.assert_allclose(np.stack(p_a), np.stack(p_b), rtol=0, atol=1e-4)
+    for x, y in zip(r_a, r_b, strict=True):
+        assert x.losses.keys() == y.losses.keys()
+        for k in x.losses:
+            # The smoothness of the normalised disparity is the term most sensitive to the
+            # decoders' small weights (measured up to 0.2 % apart; the others below 0.02 %).
+            rel = 1e-2 if k == "smoothness" else 1e-3
+            assert x.losses[k] == pytest.approx(y.losses[k], rel=rel, abs=1e-6), k
+
+
 def test_optimised_equals_straightforward(networks, frames):
+    # The straightforward path recomputes everything every cycle and takes the loss in its
+    # reference formulation (pooling box means, one scale after the other); the optimised one
+    # computes the encoders and the loss context once per frame and fuses the scales. Same
+    # numbers up to float rounding: the box means sum in another order.
     outputs = []
     for straightforward in (False, True):
         nets = copy.deepcopy(networks)
         config = OnlineConfig(update_cycles=2, threshold=1.01, straightforward=straightforward)
         _, results = _run(nets, frames, config)
         outputs.append((nets.state_dict(), [r.pose for r in results], results))
-    (w_a, p_a, r_a), (w_b, p_b, r_b) = outputs
-    assert max(r.replay_samples for r in r_a) == 2  # b - 1 replay samples were used
-    for key in w_a:
-        assert torch.equal(w_a[key], w_b[key]), key
-    np.testing.assert_array_equal(np.stack(p_a), np.stack(p_b))
-    assert [r.losses for r in r_a] == [r.losses for r in r_b]
+    assert max(r.replay_samples for r in outputs[0][2]) == 2  # b - 1 replay samples were used
+    assert sum(r.adapted for r in outputs[0][2]) >= 3
+    _assert_same_run_up_to_rounding(outputs[0], outputs[1], networks.state_dict())
+
+
+def test_channels_last_equals_contiguous_up_to_rounding(networks, frames):
+    outputs = []
+    for channels_last in (True, False):
+        nets = copy.deepcopy(networks)
+        config = OnlineConfig(update_cycles=2, threshold=1.01, channels_last=channels_last)
+        _, results = _run(nets, frames[:5], config)
+        outputs.append((nets.state_dict(), [r.pose for r in results], results))
+    assert nets.depth_decoder.upconv_4_0.conv.conv.weight.is_contiguous()
+    _assert_same_run_up_to_rounding(outputs[0], outputs[1], networks.state_dict())
 
 
 def test_pose_after_update_differs_from_last_cycle(networks, frames):

@@ -37,6 +37,8 @@ __all__ = [
     "LossConfig",
     "LossContext",
     "LossTerms",
+    "box_mean3",
+    "box_mean3_adjoint",
     "identity_losses",
     "prepare_loss_context",
     "reprojection_loss",
@@ -94,12 +96,41 @@ def _check(name: str, tensor: Tensor, shape: str, ok: bool) -> None:
         raise ValueError(f"{name}: expected shape {shape}, got {tuple(tensor.shape)}")
 
 
-def ssim_dissimilarity(x: Tensor, y: Tensor) -> Tensor:
+def _box_sum3(p: Tensor) -> Tensor:
+    """3×3 box sum (valid, stride 1) of ``p``: ``(..., H + 2, W + 2)`` → ``(..., H, W)``.
+
+    Rows first, then columns, accumulated in place: slices shifted along the rows keep the
+    inner dimension aligned, and in-place sums allocate one tensor per direction.
+    """
+    rows = torch.add(p[..., :-2, :], p[..., 1:-1, :])
+    rows += p[..., 2:, :]
+    out = torch.add(rows[..., :, :-2], rows[..., :, 1:-1])
+    out += rows[..., :, 2:]
+    return out
+
+
+def box_mean3(x: Tensor) -> Tensor:
+    """3×3 box mean (stride 1) of the reflection-padded ``x``: ``(N, C, H, W)`` → same shape.
+
+    Separable sums of shifted slices: on the CPU several times faster than a depthwise
+    convolution or average pooling, forward and backward. Equal to
+    ``avg_pool2d(pad(x, reflect), 3, 1)`` up to float rounding.
+    """
+    return _box_sum3(F.pad(x, (1, 1, 1, 1), mode="reflect")).mul_(1.0 / 9.0)
+
+
+def _box_mean3_pooling(x: Tensor) -> Tensor:
+    """The reference formulation of :func:`box_mean3` (Monodepth2's ``AvgPool2d(3, 1)``)."""
+    return F.avg_pool2d(F.pad(x, (1, 1, 1, 1), mode="reflect"), 3, 1)
+
+
+def ssim_dissimilarity(x: Tensor, y: Tensor, *, fused: bool = True) -> Tensor:
     """``clamp((1 − SSIM(x, y)) / 2, 0, 1)`` per pixel and channel.
 
-    SSIM on a 3×3 box window (average pooling, stride 1) of the reflection-padded images, with
-    ``C1 = 0.01²``, ``C2 = 0.03²`` (images in ``[0, 1]``). Not kornia's SSIM, which uses a
-    Gaussian window.
+    SSIM on a 3×3 box window (stride 1) of the reflection-padded images, with ``C1 = 0.01²``,
+    ``C2 = 0.03²`` (images in ``[0, 1]``). Not kornia's SSIM, which uses a Gaussian window.
+    ``fused=False`` computes the box means by average pooling, as the reference implementation
+    does (same values up to float rounding; the reference learner's workload).
 
     Args:
         x, y: ``(N, C, H, W)``.
@@ -109,13 +140,9 @@ def ssim_dissimilarity(x: Tensor, y: Tensor) -> Tensor:
     """
     _check("x", x, "(N, C, H, W)", x.ndim == 4)
     _check("y", y, str(tuple(x.shape)), y.shape == x.shape)
-    c = x.shape[1]
-    stacked = torch.cat([x, y, x * x, y * y, x * y], 1)
-    # 3×3 box mean as a depthwise convolution: equal to avg_pool2d(3, stride 1) up to float
-    # rounding and several times faster on the CPU, forward and backward.
-    box = torch.full((5 * c, 1, 3, 3), 1.0 / 9.0, dtype=stacked.dtype, device=stacked.device)
-    pooled = F.conv2d(F.pad(stacked, (1, 1, 1, 1), mode="reflect"), box, groups=5 * c)
-    mu_x, mu_y, xx, yy, xy = pooled.split(c, 1)
+    box = box_mean3 if fused else _box_mean3_pooling
+    mu_x, mu_y = box(x), box(y)
+    xx, yy, xy = box(x * x), box(y * y), box(x * y)
     mu_xy = mu_x * mu_y
     mu_x2, mu_y2 = mu_x * mu_x, mu_y * mu_y
     numerator = (2 * mu_xy + SSIM_C1) * (2 * (xy - mu_xy) + SSIM_C2)
@@ -123,25 +150,32 @@ def ssim_dissimilarity(x: Tensor, y: Tensor) -> Tensor:
     return torch.clamp((1 - numerator / denominator) / 2, 0, 1)
 
 
-def reprojection_loss(pred: Tensor, target: Tensor, ssim_weight: float = 0.85) -> Tensor:
+def reprojection_loss(
+    pred: Tensor, target: Tensor, ssim_weight: float = 0.85, *, fused: bool = True
+) -> Tensor:
     """Photometric error ``α·SSIM-dissimilarity + (1 − α)·L1``, channel-averaged.
 
     Args:
         pred, target: ``(N, C, H, W)`` images in ``[0, 1]``.
+        fused: see :func:`ssim_dissimilarity`.
 
     Returns:
         ``(N, 1, H, W)``.
     """
     l1 = (target - pred).abs().mean(1, keepdim=True)
-    ssim = ssim_dissimilarity(pred, target).mean(1, keepdim=True)
+    ssim = ssim_dissimilarity(pred, target, fused=fused).mean(1, keepdim=True)
     return ssim_weight * ssim + (1 - ssim_weight) * l1
 
 
-def _pairwise_reprojection(sources: Tensor, target: Tensor, ssim_weight: float) -> Tensor:
+def _pairwise_reprojection(
+    sources: Tensor, target: Tensor, ssim_weight: float, fused: bool = True
+) -> Tensor:
     """``sources (B, S, C, H, W)``, ``target (B, C, H, W)`` → ``(B, S, H, W)``."""
     b, s = sources.shape[:2]
     flat_target = target[:, None].expand_as(sources).reshape(b * s, *target.shape[1:])
-    loss = reprojection_loss(sources.reshape(b * s, *sources.shape[2:]), flat_target, ssim_weight)
+    loss = reprojection_loss(
+        sources.reshape(b * s, *sources.shape[2:]), flat_target, ssim_weight, fused=fused
+    )
     return loss.reshape(b, s, *target.shape[2:])
 
 
@@ -150,6 +184,8 @@ def identity_losses(
     noise_std: float = 1e-5,
     generator: torch.Generator | None = None,
     ssim_weight: float = 0.85,
+    *,
+    fused: bool = True,
 ) -> Tensor:
     """Reprojection losses of the unwarped previous and next frames against the centre.
 
@@ -157,7 +193,7 @@ def identity_losses(
     breaks ties in the auto-mask minimum (drawn from ``generator`` when given).
     """
     sources = batch.images[:, [PREVIOUS, NEXT]]
-    loss = _pairwise_reprojection(sources, batch.target, ssim_weight)
+    loss = _pairwise_reprojection(sources, batch.target, ssim_weight, fused)
     if noise_std > 0:
         noise = torch.randn(loss.shape, generator=generator, dtype=loss.dtype, device="cpu")
         loss = loss + noise.to(loss.device) * noise_std
@@ -173,25 +209,40 @@ class LossContext:
         rays: ``(B, 3, H·W)`` ``K⁻¹ (u, v, 1)ᵀ`` of every target pixel.
         targets: per scale, the target image ``(B, 3, H/2^s, W/2^s)`` (area-downsampled).
         masks: per scale, ``(B, 1, H/2^s, W/2^s)`` bool (nearest-downsampled) or ``None``.
+        target_mean, target_mean_sq: ``(B, 3, H, W)`` the 3×3 box means of the target and of
+            its square (the SSIM's target statistics, computed once per batch), or ``None``
+            (the reference formulation recomputes them for every warped image).
     """
 
     identity: Tensor | None
     rays: Tensor
     targets: list[Tensor]
     masks: list[Tensor] | None
+    target_mean: Tensor | None = None
+    target_mean_sq: Tensor | None = None
 
 
 def prepare_loss_context(
-    batch: TripletBatch, config: LossConfig, generator: torch.Generator | None = None
+    batch: TripletBatch,
+    config: LossConfig,
+    generator: torch.Generator | None = None,
+    *,
+    fused: bool = True,
 ) -> LossContext:
-    """The network-independent parts of the loss for ``batch`` (see :class:`LossContext`)."""
+    """The network-independent parts of the loss for ``batch`` (see :class:`LossContext`);
+    ``fused``: for the fused loss (adds the target's SSIM statistics), see
+    :func:`self_supervised_loss`."""
     h, w = batch.height, batch.width
     with torch.no_grad():
         identity = (
-            identity_losses(batch, config.tie_noise_std, generator, config.ssim_weight)
+            identity_losses(batch, config.tie_noise_std, generator, config.ssim_weight, fused=fused)
             if config.automask
             else None
         )
+        target_mean = target_mean_sq = None
+        if fused:
+            target_mean = box_mean3(batch.target)
+            target_mean_sq = box_mean3(batch.target * batch.target)
     grid = pixel_grid(h, w, dtype=batch.images.dtype, device=batch.images.device)
     rays = torch.linalg.inv(batch.intrinsics) @ grid
     targets, masks = [], []
@@ -202,7 +253,14 @@ def prepare_loss_context(
         if batch.mask is not None:
             m = batch.mask.float()
             masks.append((m if s == 0 else F.interpolate(m, size=size, mode="nearest")) > 0.5)
-    return LossContext(identity, rays, targets, masks if batch.mask is not None else None)
+    return LossContext(
+        identity,
+        rays,
+        targets,
+        masks if batch.mask is not None else None,
+        target_mean,
+        target_mean_sq,
+    )
 
 
 def warp_sources(
@@ -237,6 +295,107 @@ def warp_sources(
         align_corners=True,
     )
     return warped.reshape(b, s, c, h, w)
+
+
+def box_mean3_adjoint(grad: Tensor) -> Tensor:
+    """The adjoint (vector-Jacobian product) of :func:`box_mean3`: ``(N, C, H, W)`` → same.
+
+    A zero-padded 3×3 box mean over the padded grid, whose border rows and columns are then
+    folded back onto the pixels that the reflection padding copied (``−1 → 1``,
+    ``H → H − 2``).
+    """
+    h, w = grad.shape[-2:]
+    p = _box_sum3(F.pad(grad, (2, 2, 2, 2))).mul_(1.0 / 9.0)  # (H + 2, W + 2)
+    p[..., :, 2] += p[..., :, 0]
+    p[..., :, w - 1] += p[..., :, w + 1]
+    p[..., 2, :] += p[..., 0, :]
+    p[..., h - 1, :] += p[..., h + 1, :]
+    return p[..., 1 : h + 1, 1 : w + 1]
+
+
+class _ReprojectionAgainstTarget(torch.autograd.Function):
+    """SSIM + L1 of warped images against fixed targets, with a hand-written backward.
+
+    Autograd would keep some thirty full-resolution intermediates per warped image and run
+    one kernel per operation backwards; this keeps the three box means and computes the
+    gradient in a handful of passes (same values up to float rounding: the test suite checks
+    it with :func:`torch.autograd.gradcheck`). Only ``warped`` receives a gradient.
+    """
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        warped: Tensor,
+        target: Tensor,
+        target_mean: Tensor,
+        target_mean_sq: Tensor,
+        ssim_weight: float,
+    ) -> Tensor:
+        c, h, w = warped.shape[-3:]
+        flat = warped.reshape(-1, c, h, w)
+        mu_x = box_mean3(flat).view_as(warped)
+        xx = box_mean3(flat * flat).view_as(warped)
+        xy = box_mean3((warped * target).reshape(-1, c, h, w)).view_as(warped)
+        mu_y = target_mean
+        a = 2 * mu_x * mu_y + SSIM_C1
+        b = 2 * (xy - mu_x * mu_y) + SSIM_C2
+        cc = mu_x * mu_x + mu_y * mu_y + SSIM_C1
+        d = (xx - mu_x * mu_x) + (target_mean_sq - mu_y * mu_y) + SSIM_C2
+        dissimilarity = (1 - (a * b) / (cc * d)) / 2
+        ctx.save_for_backward(warped, target, target_mean, mu_x, xx, xy, target_mean_sq)
+        ctx.ssim_weight = ssim_weight
+        ssim = torch.clamp(dissimilarity, 0, 1).mean(-3)
+        l1 = (target - warped).abs().mean(-3)
+        return ssim_weight * ssim + (1 - ssim_weight) * l1
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
+        warped, target, mu_y, mu_x, xx, xy, yy = ctx.saved_tensors
+        alpha = ctx.ssim_weight
+        c, h, w = warped.shape[-3:]
+        g = grad.unsqueeze(-3) * (1.0 / c)  # per channel
+        a = 2 * mu_x * mu_y + SSIM_C1
+        b = 2 * (xy - mu_x * mu_y) + SSIM_C2
+        cc = mu_x * mu_x + mu_y * mu_y + SSIM_C1
+        d = (xx - mu_x * mu_x) + (yy - mu_y * mu_y) + SSIM_C2
+        ssim = (a * b) / (cc * d)
+        dissimilarity = (1 - ssim) / 2
+        inside = (dissimilarity >= 0) & (dissimilarity <= 1)  # where the clamp passes it on
+        g_ssim = torch.where(inside, g * (-0.5 * alpha), 0.0)  # ∂L/∂SSIM
+        over_ccd = g_ssim / (cc * d)
+        g_mu_x = 2 * mu_y * (b - a) * over_ccd + 2 * mu_x * (g_ssim * ssim) * (1 / d - 1 / cc)
+        g_xy = 2 * a * over_ccd
+        g_xx = -(g_ssim * ssim) / d
+
+        def adjoint(t: Tensor) -> Tensor:
+            return box_mean3_adjoint(t.reshape(-1, c, h, w)).view_as(warped)
+
+        grad_warped = (
+            adjoint(g_mu_x)
+            + 2 * warped * adjoint(g_xx)
+            + target * adjoint(g_xy)
+            + (1 - alpha) * g * torch.sign(warped - target)
+        )
+        return grad_warped, None, None, None, None
+
+
+def _reprojection_against_target(
+    warped: Tensor, target: Tensor, target_mean: Tensor, target_mean_sq: Tensor, ssim_weight: float
+) -> Tensor:
+    """:func:`reprojection_loss` of many warped images against one target each, with the
+    target's box statistics given (computed once per batch instead of once per warp).
+
+    Args:
+        warped: ``(..., B, S, C, H, W)``.
+        target, target_mean, target_mean_sq: ``(B, C, H, W)``.
+
+    Returns:
+        ``(..., B, S, H, W)``.
+    """
+    result: Tensor = _ReprojectionAgainstTarget.apply(
+        warped, target[:, None], target_mean[:, None], target_mean_sq[:, None], ssim_weight
+    )
+    return result
 
 
 def _masked_image_mean(values: Tensor, mask: Tensor | None) -> Tensor:
@@ -325,6 +484,67 @@ class LossTerms:
     per_scale_photometric: list[Tensor]
 
 
+def _depth_for_warp(full_disp: Tensor, config: LossConfig) -> Tensor:
+    # A sigmoid that underflows to 0 would give infinite depth and NaN gradients.
+    return disp_to_depth(full_disp.clamp_min(MIN_DISPARITY), config.min_depth_m, config.max_depth_m)
+
+
+def _photometric_one_scale(
+    full_disp: Tensor,
+    sources: Tensor,
+    target: Tensor,
+    transforms: Tensor,
+    intrinsics: Tensor,
+    context: LossContext,
+    pixel_mask: Tensor | None,
+    config: LossConfig,
+) -> Tensor:
+    """The reference formulation: one scale's ``(B, 1, H, W)`` upsampled disparity → ``(B,)``."""
+    depth = _depth_for_warp(full_disp, config)
+    warped = warp_sources(sources, depth, transforms, intrinsics, context.rays)
+    losses = _pairwise_reprojection(warped, target, config.ssim_weight, fused=False)
+    if context.identity is not None:
+        losses = torch.cat([context.identity, losses], 1)
+    per_pixel = losses.min(1, keepdim=True).values  # (B, 1, H, W)
+    return _masked_image_mean(per_pixel, pixel_mask)
+
+
+def _photometric_all_scales(
+    full_disps: list[Tensor],
+    sources: Tensor,
+    target: Tensor,
+    transforms: Tensor,
+    intrinsics: Tensor,
+    context: LossContext,
+    pixel_mask: Tensor | None,
+    config: LossConfig,
+) -> Tensor:
+    """All ``n`` scales in one batched warp and SSIM: upsampled disparities → ``(n, B)``."""
+    n, b = len(full_disps), target.shape[0]
+    h, w = target.shape[-2:]
+    depth = _depth_for_warp(torch.cat(full_disps, 0), config)  # (n·B, 1, H, W), scale-major
+    warped = warp_sources(
+        sources.repeat(n, 1, 1, 1, 1),
+        depth,
+        transforms.repeat(n, 1, 1, 1),
+        intrinsics.repeat(n, 1, 1),
+        context.rays.repeat(n, 1, 1),
+    ).reshape(n, b, *sources.shape[1:])
+    target_mean, target_mean_sq = context.target_mean, context.target_mean_sq
+    if target_mean is None or target_mean_sq is None:
+        target_mean, target_mean_sq = box_mean3(target), box_mean3(target * target)
+    losses = _reprojection_against_target(
+        warped, target, target_mean, target_mean_sq, config.ssim_weight
+    )  # (n, B, 2, H, W)
+    if context.identity is not None:
+        losses = torch.cat([context.identity.expand(n, -1, -1, -1, -1), losses], 2)
+    per_pixel = losses.min(2).values.reshape(n, b, h * w)
+    if pixel_mask is None:
+        return per_pixel.mean(2)
+    m = pixel_mask.reshape(1, b, h * w).to(per_pixel.dtype)
+    return (per_pixel * m).sum(2) / m.sum(2).clamp_min(1.0)
+
+
 def self_supervised_loss(
     batch: TripletBatch,
     disparities: list[Tensor],
@@ -335,8 +555,13 @@ def self_supervised_loss(
     context: LossContext | None = None,
     sample_weights: Tensor | None = None,
     generator: torch.Generator | None = None,
+    fused: bool = True,
 ) -> LossTerms:
     """The full CoVIO loss of a triplet batch from the networks' outputs.
+
+    The loss is computed in the images' precision (float32) whatever the networks' precision:
+    disparities and poses given in bfloat16/float16 (mixed precision) are cast to it first, so
+    warping, SSIM, the per-pixel minimum and every reduction stay in float32.
 
     Args:
         batch: the triplets (losses use ``batch.images``, never the augmented copies).
@@ -350,6 +575,10 @@ def self_supervised_loss(
             omitted (pass it to reuse identity losses across update cycles).
         sample_weights: optional ``(B,)`` weights of the per-sample losses (default ``1/B``).
         generator: random source of the tie noise when ``context`` is computed here.
+        fused: all scales' warps, SSIMs and minima in one batched pass, with the target's SSIM
+            statistics from the context and shifted-slice box means (default). ``False``: the
+            reference formulation, one scale after the other with pooling box means. Both give
+            the same loss up to float rounding (the summation order of the box means differs).
 
     Returns:
         :class:`LossTerms`.
@@ -371,8 +600,11 @@ def self_supervised_loss(
             (b,), 1.0 / b, dtype=batch.images.dtype, device=batch.images.device
         )
     _check("sample_weights", sample_weights, f"({b},)", tuple(sample_weights.shape) == (b,))
+    dtype = batch.images.dtype  # float32 (float64 in gradient checks)
+    disparities = [d.to(dtype) for d in disparities]
+    axis_angle, translation = axis_angle.to(dtype), translation.to(dtype)
     if context is None:
-        context = prepare_loss_context(batch, config, generator)
+        context = prepare_loss_context(batch, config, generator, fused=fused)
 
     transforms = torch.stack(
         [
@@ -384,35 +616,34 @@ def self_supervised_loss(
     sources = batch.images[:, [PREVIOUS, NEXT]]
     target = batch.images[:, CENTRE]
     pixel_mask = None if context.masks is None else context.masks[0]
-
-    per_scale_pr: list[Tensor] = []
+    upsampled = [
+        disp if s == 0 else F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
+        for s, disp in zip(config.scales, disparities, strict=True)
+    ]
+    n = len(config.scales)
+    if fused:
+        per_scale_pr = _photometric_all_scales(
+            upsampled, sources, target, transforms, batch.intrinsics, context, pixel_mask, config
+        ).unbind(0)
+    else:
+        per_scale_pr = tuple(
+            _photometric_one_scale(
+                disp, sources, target, transforms, batch.intrinsics, context, pixel_mask, config
+            )
+            for disp in upsampled
+        )
     per_scale_sm: list[Tensor] = []
     per_scale_total: list[Tensor] = []
     for index, (s, disp) in enumerate(zip(config.scales, disparities, strict=True)):
-        full = (
-            disp
-            if s == 0
-            else F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
-        )
-        # A sigmoid that underflows to 0 would give infinite depth and NaN gradients.
-        depth = disp_to_depth(full.clamp_min(MIN_DISPARITY), config.min_depth_m, config.max_depth_m)
-        warped = warp_sources(sources, depth, transforms, batch.intrinsics, context.rays)
-        losses = _pairwise_reprojection(warped, target, config.ssim_weight)  # (B, 2, H, W)
-        if context.identity is not None:
-            losses = torch.cat([context.identity, losses], 1)
-        per_pixel = losses.min(1, keepdim=True).values  # (B, 1, H, W)
-        pr = _masked_image_mean(per_pixel, pixel_mask)
         sm = smoothness_loss(
             disp,
             context.targets[index],
             None if context.masks is None else context.masks[index],
             config.smoothness_mode,
         )
-        per_scale_pr.append(pr)
         per_scale_sm.append(sm)
-        per_scale_total.append(pr + config.smoothness_weight / 2**s * sm)
+        per_scale_total.append(per_scale_pr[index] + config.smoothness_weight / 2**s * sm)
 
-    n = len(config.scales)
     per_sample = torch.stack(per_scale_total, 0).sum(0) / n
     velocity = velocity_loss(translation, batch.distances_m)
     if config.velocity_weight > 0:
@@ -423,5 +654,5 @@ def self_supervised_loss(
         photometric=torch.stack(per_scale_pr, 0).sum(0) / n,
         smoothness=torch.stack(per_scale_sm, 0).sum(0) / n,
         velocity=velocity,
-        per_scale_photometric=per_scale_pr,
+        per_scale_photometric=list(per_scale_pr),
     )

@@ -51,6 +51,7 @@ counted in :attr:`StepResult.nonfinite_updates`. Masks of dynamic objects are no
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -62,6 +63,15 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from covio.accel import (
+    PRECISIONS,
+    Precision,
+    autocast,
+    check_precision,
+    grad_scaler,
+    resolve_device,
+    set_memory_format,
+)
 from covio.batch import TripletBatch, image_to_tensor, jitter_colours
 from covio.data.frame import Frame
 from covio.data.gating import DistanceGate
@@ -101,8 +111,15 @@ class OnlineConfig:
         max_buffer_bytes: optional storage budget of the buffer (compressed images).
         jitter_replay: colour-jitter the replay samples (per sample).
         pose_from: which forward pass gives the output pose (see the module docstring).
-        straightforward: recompute everything in every cycle (reference path, for tests and
-            benchmarks; same results, slower).
+        straightforward: the reference implementation's workload: recompute everything in every
+            cycle (both encoders, the loss context) and the loss in its reference formulation
+            (one scale after the other, pooling box means); the same results up to float
+            rounding, slower. For tests and benchmarks.
+        precision: ``"fp32"`` (default), ``"bf16"`` (CPU and CUDA) or ``"fp16"`` (CUDA, with
+            gradient scaling) for the networks' forward passes (see :mod:`covio.accel`: the
+            loss, poses, buffer features and the optimiser's master weights stay float32).
+        channels_last: networks and their inputs in channels-last memory order (default: faster
+            for the CPU's convolutions in both precisions; same values up to float rounding).
         seed: seeds the jitter, the tie noise and the buffer's sampling.
         loss: loss weights and settings (scales and depth range must match the networks).
     """
@@ -120,6 +137,8 @@ class OnlineConfig:
     jitter_replay: bool = True
     pose_from: PoseFrom = "last_cycle"
     straightforward: bool = False
+    precision: Precision = "fp32"
+    channels_last: bool = True
     seed: int = 0
     loss: LossConfig = field(default_factory=LossConfig)
 
@@ -131,6 +150,10 @@ class OnlineConfig:
         if self.pose_from not in ("last_cycle", "after_update"):
             raise ValueError(
                 f"pose_from: expected 'last_cycle' or 'after_update', got {self.pose_from!r}"
+            )
+        if self.precision not in PRECISIONS:
+            raise ValueError(
+                f"precision: expected one of {', '.join(PRECISIONS)}, got {self.precision!r}"
             )
 
     @property
@@ -145,7 +168,8 @@ class OnlineConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> OnlineConfig:
         data = dict(data)
-        return cls(**data, loss=LossConfig.from_dict(data.pop("loss", {})))
+        loss = LossConfig.from_dict(data.pop("loss", {}))
+        return cls(**data, loss=loss)
 
     def make_buffer(self) -> ReplayBuffer:
         """An empty replay buffer with this configuration's settings (in memory)."""
@@ -310,7 +334,8 @@ class Learner:
         networks: the four networks (changed in place: the decoders learn).
         config: the learner's settings.
         buffer: a replay buffer to carry on (default: an empty one from ``config``).
-        device: where the networks run (default: where their parameters are).
+        device: where the networks run (default: where their parameters are); ``"auto"``,
+            ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or a :class:`torch.device`.
 
     Call :meth:`begin_sequence` at the start of every deployment (the weights, optimiser and
     buffer carry over, the gate and trajectory restart), then :meth:`step` for every frame in
@@ -327,9 +352,11 @@ class Learner:
         self.nets = networks
         self.config = config
         self.device = (
-            torch.device(device) if device is not None else next(networks.parameters()).device
+            resolve_device(device) if device is not None else next(networks.parameters()).device
         )
+        check_precision(config.precision, self.device)
         self.nets.to(self.device)
+        set_memory_format(self.nets, config.channels_last)
         model = networks.config
         ours = (tuple(config.loss.scales), config.loss.min_depth_m, config.loss.max_depth_m)
         theirs = (tuple(model.scales), model.min_depth_m, model.max_depth_m)
@@ -341,6 +368,7 @@ class Learner:
         self.height, self.width = networks.config.height, networks.config.width
         self.parameters = freeze_for_adaptation(self.nets)
         self.optimizer = torch.optim.Adam(self.parameters, lr=config.learning_rate)
+        self.scaler = grad_scaler(config.precision, self.device)
         self.buffer = buffer if buffer is not None else config.make_buffer()
         self.generator = torch.Generator().manual_seed(config.seed)
         self.sequence_name = "sequence"
@@ -416,9 +444,85 @@ class Learner:
         result.seconds = seconds
         return result
 
+    def adapt_triplet(
+        self,
+        indices: tuple[int, int, int],
+        images: np.ndarray,
+        intrinsics: np.ndarray,
+        distances_m: tuple[float, float] | np.ndarray,
+    ) -> StepResult:
+        """One update step on a triplet gated by the caller (the asynchronous learner's step).
+
+        Asynchronous CoVIO runs the distance gate in the main process on every frame and hands
+        the learner the newest triplet of consecutive kept frames ``(t−2, t−1, t)``. This makes
+        it the triplet history — what :meth:`step` holds at frame ``t`` — and runs the buffer
+        update, the batch and the ``c`` cycles on it. The gate, the frame count and the
+        trajectory are left alone (successive triplets given here need not overlap).
+
+        Args:
+            indices: the frames' indices ``(t−2, t−1, t)`` in the sequence, increasing.
+            images: ``(3, H, W, 3)`` uint8 RGB at network resolution, oldest first.
+            intrinsics: ``(3, 3, 3)`` per frame or ``(3, 3)`` for all three, pixels at network
+                resolution.
+            distances_m: ``(2,)`` IMU distances in metres ``t−2 → t−1`` and ``t−1 → t``, as
+                the gate measured them (the velocity loss's targets).
+
+        Returns:
+            the result for frame ``t``: ``pose`` is ``T_t_{t−1}`` (see ``pose_from``),
+            ``T_world_cam`` the unchanged trajectory pose, ``distance_m`` the ``t−1 → t`` one.
+        """
+        start = time.perf_counter()
+        index = tuple(int(i) for i in indices)
+        if len(index) != 3 or not index[0] < index[1] < index[2]:
+            raise ValueError(f"adapt_triplet: indices: expected 3 increasing, got {indices}")
+        where = f"adapt_triplet (frames {index[0]}, {index[1]}, {index[2]})"
+        images = np.asarray(images)
+        if images.shape != (3, self.height, self.width, 3) or images.dtype != np.uint8:
+            raise ValueError(
+                f"{where}: images: expected uint8 (3, {self.height}, {self.width}, 3) at network "
+                f"resolution, got {images.dtype} {images.shape}"
+            )
+        K = np.asarray(intrinsics, dtype=np.float64)
+        if K.shape == (3, 3):
+            K = np.broadcast_to(K, (3, 3, 3))
+        if K.shape != (3, 3, 3) or not np.all(np.isfinite(K)):
+            raise ValueError(f"{where}: intrinsics: expected finite (3, 3, 3) or (3, 3), got {K}")
+        gaps = np.asarray(distances_m, dtype=np.float64)
+        if gaps.shape != (2,) or not np.all(np.isfinite(gaps)) or np.any(gaps < 0):
+            raise ValueError(f"{where}: distances_m: expected 2 finite values >= 0, got {gaps}")
+        # Frame t−2's own gate distance is never trained on: NaN, not a made-up value.
+        self._history = [
+            _Kept(i, np.ascontiguousarray(image), image_to_tensor(image).to(self.device), k, d)
+            for i, image, k, d in zip(
+                index, images, np.array(K), (math.nan, float(gaps[0]), float(gaps[1])), strict=True
+            )
+        ]
+        result = StepResult(
+            index=index[2],
+            kept=True,
+            distance_m=float(gaps[1]),
+            pose=np.eye(4),
+            T_world_cam=self.T_world_cam,
+            buffer_size=len(self.buffer),
+        )
+        seconds = {"prepare": time.perf_counter() - start}
+        if self.config.adapt:
+            result.pose = self._adapt(result, seconds)
+        else:
+            result.pose = self._predict_pose(self._history[1].tensor, self._history[2].tensor)
+        result.buffer_size = len(self.buffer)
+        seconds["total"] = time.perf_counter() - start
+        result.seconds = seconds
+        return result
+
+    def _autocast(self) -> contextlib.AbstractContextManager[None]:
+        """Mixed precision for network forward passes (never around a loss)."""
+        return autocast(self.config.precision, self.device)
+
     @torch.no_grad()
     def _predict_pose(self, earlier: Tensor, later: Tensor) -> np.ndarray:
-        axis_angle, translation = self.nets.pose(earlier[None], later[None])
+        with self._autocast():
+            axis_angle, translation = self.nets.pose(earlier[None], later[None])
         return _pose_to_matrix(axis_angle[0], translation[0])
 
     def _current_batch(self) -> TripletBatch:
@@ -467,11 +571,11 @@ class Learner:
         result.key = key
         # The current triplet's centre through the frozen depth encoder: the buffer feature,
         # and (optimised path) the batch's first row of encoder features.
-        with torch.no_grad():
+        with torch.no_grad(), self._autocast():
             current_depth_features = self.nets.depth_encoder(current.images[:, 1])
         samples: list[ReplaySample] = []
         if cfg.uses_replay:
-            feature = buffer_feature(current_depth_features[-1])[0].cpu().numpy()
+            feature = buffer_feature(current_depth_features[-1].float())[0].cpu().numpy()
             added, evicted = self.buffer.offer(
                 ReplaySample(
                     key=key,
@@ -535,23 +639,25 @@ class Learner:
         b = batch.batch_size
         net_images = batch.network_images
         with torch.no_grad():
-            if b > 1:
-                replay_features = self.nets.depth_encoder(net_images[1:, 1])
-                depth_features = [
-                    torch.cat([c, r], 0)
-                    for c, r in zip(current_depth_features, replay_features, strict=True)
-                ]
-            else:
-                depth_features = current_depth_features
-            first, second = self._pairs(net_images)
-            pose_feature = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
+            with self._autocast():
+                if b > 1:
+                    replay_features = self.nets.depth_encoder(net_images[1:, 1])
+                    depth_features = [
+                        torch.cat([c, r], 0)
+                        for c, r in zip(current_depth_features, replay_features, strict=True)
+                    ]
+                else:
+                    depth_features = current_depth_features
+                first, second = self._pairs(net_images)
+                pose_feature = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
             context = prepare_loss_context(batch, self.config.loss, self.generator)
         seconds["encode"] = time.perf_counter() - t0
         t1 = time.perf_counter()
 
         def forward() -> tuple[list[Tensor], Tensor, Tensor]:
-            disparities = self.nets.depth_decoder(depth_features)
-            axis_angle, translation = self.nets.pose_decoder(pose_feature)
+            with self._autocast():
+                disparities = self.nets.depth_decoder(depth_features)
+                axis_angle, translation = self.nets.pose_decoder(pose_feature)
             return (
                 disparities,
                 self._split_pose(axis_angle[:, 0], b),
@@ -560,7 +666,7 @@ class Learner:
 
         pose = self._run_cycles(batch, forward, context, result)
         if self.config.pose_from == "after_update":
-            with torch.no_grad():
+            with torch.no_grad(), self._autocast():
                 axis_angle, translation = self.nets.pose_decoder(pose_feature)
             pose = _pose_to_matrix(
                 self._split_pose(axis_angle[:, 0], b)[0, 1],
@@ -585,21 +691,24 @@ class Learner:
             net_images = batch.network_images
             # Everything again: both encoders (the current centre first, as the buffer update
             # needs it alone, then the replay centres), the loss context.
-            parts = [self.nets.depth_encoder(net_images[:1, 1])]
-            if b > 1:
-                parts.append(self.nets.depth_encoder(net_images[1:, 1]))
-            features = [torch.cat(maps, 0) for maps in zip(*parts, strict=True)]
-            disparities = self.nets.depth_decoder(features)
-            first, second = self._pairs(net_images)
-            axis_angle, translation = self.nets.pose(first, second)
+            with self._autocast():
+                parts = [self.nets.depth_encoder(net_images[:1, 1])]
+                if b > 1:
+                    parts.append(self.nets.depth_encoder(net_images[1:, 1]))
+                features = [torch.cat(maps, 0) for maps in zip(*parts, strict=True)]
+                disparities = self.nets.depth_decoder(features)
+                first, second = self._pairs(net_images)
+                axis_angle, translation = self.nets.pose(first, second)
             self.generator.set_state(noise_state)
-            contexts.append(prepare_loss_context(batch, self.config.loss, self.generator))
+            contexts.append(
+                prepare_loss_context(batch, self.config.loss, self.generator, fused=False)
+            )
             return disparities, self._split_pose(axis_angle, b), self._split_pose(translation, b)
 
         pose = self._run_cycles(batch, forward, None, result, contexts)
         if self.config.pose_from == "after_update":
             first, second = self._pairs(batch.network_images)
-            with torch.no_grad():
+            with torch.no_grad(), self._autocast():
                 axis_angle, translation = self.nets.pose(first, second)
             pose = _pose_to_matrix(
                 self._split_pose(axis_angle, b)[0, 1], self._split_pose(translation, b)[0, 1]
@@ -623,7 +732,13 @@ class Learner:
             disparities, axis_angle, translation = forward()
             ctx = context if contexts is None else contexts[-1]
             terms: LossTerms = self_supervised_loss(
-                batch, disparities, axis_angle, translation, self.config.loss, context=ctx
+                batch,
+                disparities,
+                axis_angle,
+                translation,
+                self.config.loss,
+                context=ctx,
+                fused=not self.config.straightforward,
             )
             pose = _pose_to_matrix(axis_angle[0, 1].detach(), translation[0, 1].detach())
             total = terms.total
@@ -639,13 +754,23 @@ class Learner:
             if not torch.isfinite(total):
                 self._skip_update(result)
                 continue
-            total.backward()
+            if self.scaler is None:
+                total.backward()
+            else:  # fp16: scale the loss so small gradients do not underflow
+                self.scaler.scale(total).backward()
+                self.scaler.unscale_(self.optimizer)
             grads = [p.grad for p in self.parameters if p.grad is not None]
             if grads and not all(bool(torch.isfinite(g).all()) for g in grads):
                 self.optimizer.zero_grad(set_to_none=True)
+                if self.scaler is not None:
+                    self.scaler.update()  # an fp16 overflow: the next cycle uses a lower scale
                 self._skip_update(result)
                 continue
-            self.optimizer.step()
+            if self.scaler is None:
+                self.optimizer.step()
+            else:
+                self.scaler.step(self.optimizer)
+                self.scaler.update()
             self.updates += 1
         result.adapted = self.config.update_cycles > 0
         if self.config.update_cycles == 0:
@@ -683,6 +808,7 @@ class Learner:
             "frames_seen": self.frames_seen,
             "updates": self.updates,
             "nonfinite_updates": self.nonfinite_updates,
+            "grad_scaler": None if self.scaler is None else self.scaler.state_dict(),
         }
 
     def load_state_dict(self, state: dict[str, Any], previous_frame: Frame | None = None) -> None:
@@ -710,6 +836,8 @@ class Learner:
         self.frames_seen = int(state["frames_seen"])
         self.updates = int(state["updates"])
         self.nonfinite_updates = int(state["nonfinite_updates"])
+        if self.scaler is not None and state.get("grad_scaler") is not None:
+            self.scaler.load_state_dict(state["grad_scaler"])
 
 
 def run_sequence(

@@ -103,6 +103,10 @@ class ResnetEncoder(nn.Module):
             raise ValueError(f"images: expected (B, {want}, H, W), got {tuple(images.shape)}")
         net = self.resnet
         x = (images - IMAGE_MEAN) / IMAGE_STD
+        if net.conv1.weight.is_contiguous(memory_format=torch.channels_last):
+            # A network moved to channels-last (covio.accel) gets its input in the same order,
+            # so oneDNN runs the whole pyramid without reorders.
+            x = x.contiguous(memory_format=torch.channels_last)
         f0 = net.relu(net.bn1(net.conv1(x)))
         f1 = net.layer1(net.maxpool(f0))
         f2 = net.layer2(f1)
