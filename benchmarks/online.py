@@ -1,9 +1,18 @@
-"""Online learner benchmark: seconds per frame, speed-up over the straightforward path, replay
+"""Online learner benchmark: seconds per frame, speed-ups over the straightforward path, replay
 buffer update cost, peak memory.
 
-For each resolution (640×192 and 320×96), b = 3, c = 5, ResNet-18: the optimised learner and
-the straightforward one (everything recomputed every cycle; same numbers), each in its own
-process so that its peak resident memory (ru_maxrss) is its own. The replay buffer is filled
+For each resolution (640×192 and 320×96), b = 3, c = 5, ResNet-18, these modes, each in its own
+process so that its peak resident memory (ru_maxrss) is its own:
+
+* ``straightforward-fp32``: the reference implementation's workload (everything recomputed
+  every cycle, the loss in its reference formulation, contiguous NCHW tensors, float32);
+* ``optimised-fp32-nchw``: the optimised learner without channels-last (shows that gain);
+* ``optimised-fp32``, ``optimised-bf16``: the optimised learner (channels-last) in float32 and
+  with bfloat16 autocast;
+* ``optimised-fp32-compiled``, ``optimised-bf16-compiled``: the same with the loss kernels
+  through ``torch.compile`` (the first frames, which compile, are not measured).
+
+Speed-ups are ratios of two modes measured in the same run. The replay buffer is filled
 first (θ > 1 admits every triplet), so every measured frame has b − 1 replay samples. Then the
 cost of one diversity-buffer update (``DiversitySelector.offer``, d = 512, a full buffer that
 evicts) at N = 100 and N = 1000.
@@ -29,7 +38,17 @@ import numpy as np
 RESULTS = Path(__file__).parent / "results" / "online.json"
 
 
-def child(height: int, width: int, straightforward: bool, frames: int, threads: int) -> dict:
+MODES = {
+    "straightforward-fp32": {"straightforward": True, "channels_last": False},
+    "optimised-fp32-nchw": {"channels_last": False},
+    "optimised-fp32": {},
+    "optimised-bf16": {"precision": "bf16"},
+    "optimised-fp32-compiled": {"compile_loss": True},
+    "optimised-bf16-compiled": {"precision": "bf16", "compile_loss": True},
+}
+
+
+def child(height: int, width: int, mode: str, frames: int, threads: int) -> dict:
     import torch
 
     from covio.models.bundle import ModelConfig, Networks
@@ -39,11 +58,11 @@ def child(height: int, width: int, straightforward: bool, frames: int, threads: 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     nets = Networks(ModelConfig(height=height, width=width))
-    config = OnlineConfig(
-        batch_size=3, update_cycles=5, threshold=1.01, straightforward=straightforward
-    )
+    config = OnlineConfig(batch_size=3, update_cycles=5, threshold=1.01, **MODES[mode])
     learner = Learner(nets, config)
-    warmup = 4  # two frames without a triplet, then the first replay draws fill the buffer
+    # Two frames without a triplet, then the first replay draws fill the buffer (and compile
+    # the kernels for b = 2 and b = 3).
+    warmup = 5 if config.compile_loss else 4
     seq = SyntheticSequence("night_city", warmup + frames, height, width, seed=3)
     learner.begin_sequence("bench")
     phases: dict[str, list[float]] = {}
@@ -67,6 +86,24 @@ def child(height: int, width: int, straightforward: bool, frames: int, threads: 
     }
 
 
+def cpu_times() -> list[int]:
+    """The aggregate ``cpu`` line of /proc/stat (user, nice, system, idle, iowait, irq,
+    softirq, steal, ...), in clock ticks; empty where there is none."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    except OSError:
+        return []
+    return [int(v) for v in fields]
+
+
+def steal_percent(before: list[int], after: list[int]) -> float | None:
+    """CPU time stolen by the host between two :func:`cpu_times` readings (``top``'s ``st``)."""
+    if len(before) < 8 or len(after) < 8:
+        return None
+    delta = [b - a for a, b in zip(before, after, strict=False)]
+    return 100.0 * delta[7] / max(sum(delta[:8]), 1)
+
+
 def buffer_update_cost(size: int, dims: int = 512, offers: int = 200) -> dict:
     from covio.replay import DiversitySelector
 
@@ -88,15 +125,20 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=4, help="measured frames per setting")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--quick", action="store_true", help="320x96 only")
+    parser.add_argument(
+        "--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--child", nargs=3, metavar=("H", "W", "MODE"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child:
         h, w, mode = args.child
-        print(
-            json.dumps(child(int(h), int(w), mode == "straightforward", args.frames, args.threads))
-        )
+        print(json.dumps(child(int(h), int(w), mode, args.frames, args.threads)))
         return 0
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    unknown = [m for m in modes if m not in MODES]
+    if unknown:
+        parser.error(f"--modes: unknown {', '.join(unknown)} (choose from {', '.join(MODES)})")
     sizes = [(96, 320)] if args.quick else [(192, 640), (96, 320)]
     results: dict = {
         "machine": {
@@ -104,12 +146,19 @@ def main() -> int:
             "python": platform.python_version(),
             "threads": args.threads,
         },
-        "settings": {"b": 3, "c": 5, "backbone": "resnet18", "frames_measured": args.frames},
+        "settings": {
+            "b": 3,
+            "c": 5,
+            "backbone": "resnet18",
+            "frames_measured": args.frames,
+            "modes": {m: MODES[m] for m in modes},
+        },
         "learner": {},
     }
+    ticks_before = cpu_times()
     for h, w in sizes:
         row = {}
-        for mode in ("optimised", "straightforward"):
+        for mode in modes:
             output = subprocess.run(
                 [
                     sys.executable,
@@ -129,10 +178,20 @@ def main() -> int:
             ).stdout
             row[mode] = json.loads(output.strip().splitlines()[-1])
             print(f"{w}x{h} {mode}: {row[mode]['seconds_per_frame']:.3f} s/frame", flush=True)
-        row["speedup"] = (
-            row["straightforward"]["seconds_per_frame"] / row["optimised"]["seconds_per_frame"]
-        )
+        base = row.get("straightforward-fp32")
+        if base is not None:
+            row["speedup_over_straightforward_fp32"] = {
+                m: base["seconds_per_frame"] / row[m]["seconds_per_frame"]
+                for m in modes
+                if m != "straightforward-fp32"
+            }
+            row["peak_rss_ratio_to_straightforward_fp32"] = {
+                m: row[m]["peak_rss_mb"] / base["peak_rss_mb"]
+                for m in modes
+                if m != "straightforward-fp32"
+            }
         results["learner"][f"{w}x{h}"] = row
+    results["machine"]["cpu_steal_percent"] = steal_percent(ticks_before, cpu_times())
     results["buffer_update"] = [buffer_update_cost(n) for n in (100, 1000)]
     from covio.io import atomic_write_text
 

@@ -12,7 +12,12 @@ not used by the demo, and reports:
 
 Writes benchmarks/results/online_learning.json and prints it:
 
-    .venv/bin/python benchmarks/online_learning.py [--frames 100] [--seed 11]
+    .venv/bin/python benchmarks/online_learning.py [--frames 100] [--seed 11] [--precision bf16]
+
+With ``--compare-precisions`` it runs the experiment in fp32 and in bf16 and writes
+benchmarks/results/online_learning_precision.json: both tables, the relative difference of each
+mode's t_err, whether the modes keep their order, and the per-cycle loss (first and last of
+``c`` cycles) of one fixed triplet from the same weights in both precisions.
 """
 
 from __future__ import annotations
@@ -36,14 +41,29 @@ def main() -> int:
     parser.add_argument("--domains", nargs=2, default=["night_city", "forest_road"])
     parser.add_argument("--checkpoint", default=None)
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32")
+    parser.add_argument("--compare-precisions", action="store_true")
     args = parser.parse_args()
+    if args.compare_precisions:
+        return compare_precisions(args)
+    results = experiment(args, args.precision)
+    if results is None:
+        return 1
+    atomic_write_text(args.out, json.dumps(results, indent=2) + "\n")
+    print(json.dumps(results, indent=2))
+    return 0
+
+
+def experiment(args: argparse.Namespace, precision: str) -> dict | None:
+    """The demo experiment in ``precision``; ``None`` if it failed."""
     with tempfile.TemporaryDirectory() as tmp:
         argv = ["demo", "--out", tmp, "--frames", str(args.frames), "--seed", str(args.seed)]
-        argv += ["--domains", *args.domains, "--no-progress"]
+        argv += ["--domains", *args.domains, "--no-progress", "--precision", precision]
+        argv += ["--device", "cpu"]
         if args.checkpoint:
             argv += ["--checkpoint", args.checkpoint]
         if covio_main(argv) != 0:
-            return 1
+            return None
         demo = json.loads((Path(tmp) / "results.json").read_text())
     first = f"{args.domains[0]}_s{args.seed}"
     rows = demo["results"]
@@ -59,9 +79,71 @@ def main() -> int:
         },
         "all": rows,
         "units": "[t_err %, r_err deg/100 m]",
+        "precision": precision,
+        "seconds": demo["seconds"],
     }
-    atomic_write_text(args.out, json.dumps(results, indent=2) + "\n")
-    print(json.dumps(results, indent=2))
+    return results
+
+
+def per_cycle_losses(args: argparse.Namespace, precision: str, cycles: int = 5) -> list[float]:
+    """First and last cycle's loss of the first adapted triplet of the first domain, from the
+    source weights (no replay: the same batch in both precisions)."""
+    import torch
+
+    from covio.online import Learner, OnlineConfig, loss_config_for
+    from covio.pretrained import load_shipped
+    from covio.synth import SyntheticSequence
+
+    torch.manual_seed(0)
+    nets = load_shipped() if not args.checkpoint else None
+    if nets is None:
+        from covio.models.checkpoint import load_checkpoint
+
+        nets = load_checkpoint(args.checkpoint)
+    cfg = nets.config
+    config = OnlineConfig(
+        batch_size=1, update_cycles=cycles, loss=loss_config_for(cfg), precision=precision
+    )
+    learner = Learner(nets, config, device="cpu")
+    learner.begin_sequence("fixed")
+    seq = SyntheticSequence(args.domains[0], 12, cfg.height, cfg.width, args.seed)
+    for index in range(len(seq)):
+        result = learner.step(seq[index], index)
+        if result.adapted:
+            return [result.first_loss, result.losses["loss"]]
+    raise RuntimeError("no triplet in the first 12 frames")
+
+
+def compare_precisions(args: argparse.Namespace) -> int:
+    tables = {}
+    for precision in ("fp32", "bf16"):
+        result = experiment(args, precision)
+        if result is None:
+            return 1
+        tables[precision] = result
+    comparison: dict[str, dict] = {}
+    for part in ("adaptation_on_first", "retention_on_first_after_second"):
+        ref, ours = tables["fp32"][part], tables["bf16"][part]
+        rows = {}
+        for mode in ref:
+            a, b = ref[mode][0], ours[mode][0]
+            rows[mode] = {
+                "t_err_fp32": a,
+                "t_err_bf16": b,
+                "relative": abs(b - a) / a if a else None,
+                "within_10_percent_or_half_point": abs(b - a) <= max(0.1 * a, 0.5),
+            }
+        order = [sorted(t[part], key=lambda m, t=t: t[part][m][0]) for t in (ref, ours)]
+        comparison[part] = {"modes": rows, "same_order": order[0] == order[1], "order": order}
+    losses = {p: per_cycle_losses(args, p) for p in ("fp32", "bf16")}
+    comparison["per_cycle_loss_first_last"] = {
+        **losses,
+        "relative": [abs(b - a) / a for a, b in zip(losses["fp32"], losses["bf16"], strict=True)],
+    }
+    results = {"tables": tables, "comparison": comparison}
+    out = args.out.with_name("online_learning_precision.json")
+    atomic_write_text(out, json.dumps(results, indent=2) + "\n")
+    print(json.dumps(comparison, indent=2))
     return 0
 
 

@@ -422,3 +422,49 @@ def test_synthetic_ground_truth_photometric_loss_far_below_identity() -> None:
     assert gt.photometric.item() < 0.4 * identity.item(), (gt.photometric, identity)
     # the IMU distance agrees with the ground-truth translation
     torch.testing.assert_close(t.norm(dim=-1), batch.distances_m, atol=0.02, rtol=0.02)
+
+
+@pytest.mark.slow
+def test_compiled_kernels_equal_the_eager_ones() -> None:
+    """The SSIM + L1 kernels through torch.compile: the same loss and gradients."""
+    batch, _, _ = planar_triplet(16, 32)
+    batch = TripletBatch.collate([batch, batch])
+    config = LossConfig(scales=(0, 1, 2))
+    disps, aa, t = _random_outputs(batch, config.scales, seed=6)
+    outputs = []
+    for compiled in (False, True):
+        inputs = [x.clone().requires_grad_() for x in (*disps, aa, t)]
+        terms = self_supervised_loss(
+            batch,
+            inputs[:3],
+            inputs[3],
+            inputs[4],
+            config,
+            generator=torch.Generator().manual_seed(2),
+            compiled=compiled,
+        )
+        terms.total.backward()
+        outputs.append((terms.per_sample.detach(), [x.grad for x in inputs]))
+    torch.testing.assert_close(outputs[0][0], outputs[1][0], rtol=1e-5, atol=1e-7)
+    for a, b in zip(outputs[0][1], outputs[1][1], strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4 * float(b.abs().max()))
+
+
+def test_hand_written_ssim_backward_gradcheck() -> None:
+    """The custom autograd function behind the compiled loss, eager, against finite
+    differences (float64), and its forward against :func:`reprojection_loss`."""
+    from covio.losses import _ReprojectionAgainstTarget
+
+    g = torch.Generator().manual_seed(3)
+    warped = torch.rand(2, 1, 2, 3, 6, 7, dtype=torch.float64, generator=g).requires_grad_()
+    target = torch.rand(1, 3, 6, 7, dtype=torch.float64, generator=g)
+    stats = (target[:, None], box_mean3(target)[:, None], box_mean3(target * target)[:, None])
+
+    def f(w: torch.Tensor) -> torch.Tensor:
+        return _ReprojectionAgainstTarget.apply(w, *stats, 0.85, False)
+
+    assert torch.autograd.gradcheck(f, (warped,))
+    expected = reprojection_loss(
+        warped.reshape(4, 3, 6, 7), target.expand(4, 3, 6, 7), fused=False
+    ).reshape(2, 1, 2, 6, 7)
+    torch.testing.assert_close(f(warped), expected, rtol=1e-12, atol=1e-12)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
-from typing import Literal, get_args
+from typing import Literal, TypeVar, get_args
 
 import torch
 from torch import Tensor, nn
@@ -117,7 +117,10 @@ def to_memory_format(value: Tensor, channels_last: bool) -> Tensor:
     return value
 
 
-def set_memory_format(module: nn.Module, channels_last: bool) -> nn.Module:
+ModuleT = TypeVar("ModuleT", bound=nn.Module)
+
+
+def set_memory_format(module: ModuleT, channels_last: bool) -> ModuleT:
     """``module`` with its 4-D parameters in channels-last (or contiguous) order, in place."""
     module.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     return module

@@ -22,6 +22,7 @@ update cycles on one batch computes it once and passes it to :func:`self_supervi
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -302,24 +303,163 @@ def box_mean3_adjoint(grad: Tensor) -> Tensor:
 
     A zero-padded 3×3 box mean over the padded grid, whose border rows and columns are then
     folded back onto the pixels that the reflection padding copied (``−1 → 1``,
-    ``H → H − 2``).
+    ``H → H − 2``). Written without in-place updates, so ``torch.compile`` fuses it.
     """
     h, w = grad.shape[-2:]
-    p = _box_sum3(F.pad(grad, (2, 2, 2, 2))).mul_(1.0 / 9.0)  # (H + 2, W + 2)
-    p[..., :, 2] += p[..., :, 0]
-    p[..., :, w - 1] += p[..., :, w + 1]
-    p[..., 2, :] += p[..., 0, :]
-    p[..., h - 1, :] += p[..., h + 1, :]
-    return p[..., 1 : h + 1, 1 : w + 1]
+    p = _box_sum3(F.pad(grad, (2, 2, 2, 2))) * (1.0 / 9.0)  # (H + 2, W + 2)
+    col = torch.arange(w, device=grad.device)
+    p = (
+        p[..., :, 1 : w + 1]
+        + p[..., :, :1] * (col == 1).to(p.dtype)
+        + p[..., :, w + 1 :] * (col == w - 2).to(p.dtype)
+    )
+    row = torch.arange(h, device=grad.device)[:, None]
+    return (
+        p[..., 1 : h + 1, :]
+        + p[..., :1, :] * (row == 1).to(p.dtype)
+        + p[..., h + 1 :, :] * (row == h - 2).to(p.dtype)
+    )
+
+
+def _box_statistics(warped: Tensor, target: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The 3×3 box means of ``warped``, its square and its product with ``target``."""
+    c, h, w = warped.shape[-3:]
+    flat = warped.reshape(-1, c, h, w)
+    mu_x = box_mean3(flat).view_as(warped)
+    xx = box_mean3(flat * flat).view_as(warped)
+    xy = box_mean3((warped * target).reshape(-1, c, h, w)).view_as(warped)
+    return mu_x, xx, xy
+
+
+def _ssim_terms(
+    mu_x: Tensor, xx: Tensor, xy: Tensor, mu_y: Tensor, yy: Tensor
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """SSIM's luminance and contrast factors ``(a, b, c, d)``: ``SSIM = a·b / (c·d)``."""
+    a = 2 * mu_x * mu_y + SSIM_C1
+    b = 2 * (xy - mu_x * mu_y) + SSIM_C2
+    c = mu_x * mu_x + mu_y * mu_y + SSIM_C1
+    d = (xx - mu_x * mu_x) + (yy - mu_y * mu_y) + SSIM_C2
+    return a, b, c, d
+
+
+def _ssim_l1_from_statistics(
+    warped: Tensor,
+    target: Tensor,
+    mu_x: Tensor,
+    xx: Tensor,
+    xy: Tensor,
+    mu_y: Tensor,
+    yy: Tensor,
+    alpha: float,
+) -> Tensor:
+    a, b, c, d = _ssim_terms(mu_x, xx, xy, mu_y, yy)
+    dissimilarity = torch.clamp((1 - (a * b) / (c * d)) / 2, 0, 1)
+    l1 = (target - warped).abs()
+    return alpha * dissimilarity.mean(-3) + (1 - alpha) * l1.mean(-3)
+
+
+def _ssim_l1_forward(
+    warped: Tensor, target: Tensor, target_mean: Tensor, target_mean_sq: Tensor, alpha: float
+) -> Tensor:
+    """``α·mean_c SSIM-dissimilarity + (1 − α)·mean_c L1`` of ``warped`` against ``target``
+    (broadcast), the target's box means given. Shapes as in
+    :func:`_reprojection_against_target`; a pure function, so ``torch.compile`` fuses it."""
+    stats = _box_statistics(warped, target)
+    return _ssim_l1_from_statistics(warped, target, *stats, target_mean, target_mean_sq, alpha)
+
+
+def _ssim_l1_backward_from_statistics(
+    grad: Tensor,
+    warped: Tensor,
+    target: Tensor,
+    mu_x: Tensor,
+    xx: Tensor,
+    xy: Tensor,
+    mu_y: Tensor,
+    yy: Tensor,
+    alpha: float,
+) -> Tensor:
+    c, h, w = warped.shape[-3:]
+    g = grad.unsqueeze(-3) * (1.0 / c)  # per channel
+    a, b, cc, d = _ssim_terms(mu_x, xx, xy, mu_y, yy)
+    ssim = (a * b) / (cc * d)
+    dissimilarity = (1 - ssim) / 2
+    inside = (dissimilarity >= 0) & (dissimilarity <= 1)  # where the clamp passes it on
+    g_ssim = torch.where(inside, g * (-0.5 * alpha), 0.0)  # ∂L/∂SSIM
+    over_ccd = g_ssim / (cc * d)
+    g_mu_x = 2 * mu_y * (b - a) * over_ccd + 2 * mu_x * (g_ssim * ssim) * (1 / d - 1 / cc)
+    g_xy = 2 * a * over_ccd
+    g_xx = -(g_ssim * ssim) / d
+
+    def adjoint(t: Tensor) -> Tensor:
+        return box_mean3_adjoint(t.reshape(-1, c, h, w)).view_as(warped)
+
+    return (
+        adjoint(g_mu_x)
+        + 2 * warped * adjoint(g_xx)
+        + target * adjoint(g_xy)
+        + (1 - alpha) * g * torch.sign(warped - target)
+    )
+
+
+def _ssim_l1_backward(
+    grad: Tensor,
+    warped: Tensor,
+    target: Tensor,
+    target_mean: Tensor,
+    target_mean_sq: Tensor,
+    alpha: float,
+) -> Tensor:
+    """The vector-Jacobian product of :func:`_ssim_l1_forward` with respect to ``warped``,
+    recomputing the box means (the compiled kernels: cheaper than keeping three full-size
+    tensors from the forward pass)."""
+    stats = _box_statistics(warped, target)
+    return _ssim_l1_backward_from_statistics(
+        grad, warped, target, *stats, target_mean, target_mean_sq, alpha
+    )
+
+
+_compiled_kernels: dict[str, Any] = {}
+
+
+def _kernel(name: str, compiled: bool) -> Any:
+    """The SSIM + L1 kernel ``name`` (``"forward"``/``"backward"``), through ``torch.compile``
+    when ``compiled`` (inductor fuses each into a few loops; compiled once per process and
+    input shape, cached on disk by torch). Falls back to eager, with one warning, where
+    compiling fails (no C++ compiler, an unsupported platform)."""
+    eager = _ssim_l1_forward if name == "forward" else _ssim_l1_backward
+    if not compiled or _compiled_kernels.get("disabled"):
+        return eager
+    if name not in _compiled_kernels:
+        _compiled_kernels[name] = torch.compile(eager, dynamic=False)
+    return _compiled_kernels[name]
+
+
+def _run_kernel(name: str, compiled: bool, *args: Any) -> Tensor:
+    try:
+        result: Tensor = _kernel(name, compiled)(*args)
+    except Exception as error:  # torch.compile's failures have many types
+        if not compiled or _compiled_kernels.get("disabled"):
+            raise
+        warnings.warn(
+            f"covio: compiling the loss kernels failed ({type(error).__name__}: {error}); "
+            "continuing with the eager kernels (same values, slower)",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        _compiled_kernels["disabled"] = True
+        result = _kernel(name, False)(*args)
+    return result
 
 
 class _ReprojectionAgainstTarget(torch.autograd.Function):
     """SSIM + L1 of warped images against fixed targets, with a hand-written backward.
 
     Autograd would keep some thirty full-resolution intermediates per warped image and run
-    one kernel per operation backwards; this keeps the three box means and computes the
-    gradient in a handful of passes (same values up to float rounding: the test suite checks
-    it with :func:`torch.autograd.gradcheck`). Only ``warped`` receives a gradient.
+    one kernel per operation backwards; this keeps the warped images (and, eager, their three
+    box means; the compiled kernels recompute them) and computes the gradient in one pass of
+    its own (same values up to float rounding: the test suite checks it with
+    :func:`torch.autograd.gradcheck`). Only ``warped`` receives a gradient.
     """
 
     @staticmethod
@@ -330,57 +470,53 @@ class _ReprojectionAgainstTarget(torch.autograd.Function):
         target_mean: Tensor,
         target_mean_sq: Tensor,
         ssim_weight: float,
+        compiled: bool,
     ) -> Tensor:
-        c, h, w = warped.shape[-3:]
-        flat = warped.reshape(-1, c, h, w)
-        mu_x = box_mean3(flat).view_as(warped)
-        xx = box_mean3(flat * flat).view_as(warped)
-        xy = box_mean3((warped * target).reshape(-1, c, h, w)).view_as(warped)
-        mu_y = target_mean
-        a = 2 * mu_x * mu_y + SSIM_C1
-        b = 2 * (xy - mu_x * mu_y) + SSIM_C2
-        cc = mu_x * mu_x + mu_y * mu_y + SSIM_C1
-        d = (xx - mu_x * mu_x) + (target_mean_sq - mu_y * mu_y) + SSIM_C2
-        dissimilarity = (1 - (a * b) / (cc * d)) / 2
-        ctx.save_for_backward(warped, target, target_mean, mu_x, xx, xy, target_mean_sq)
         ctx.ssim_weight = ssim_weight
-        ssim = torch.clamp(dissimilarity, 0, 1).mean(-3)
-        l1 = (target - warped).abs().mean(-3)
-        return ssim_weight * ssim + (1 - ssim_weight) * l1
+        ctx.compiled = compiled and not _compiled_kernels.get("disabled")
+        if ctx.compiled:
+            result = _run_kernel(
+                "forward", True, warped, target, target_mean, target_mean_sq, ssim_weight
+            )
+            ctx.compiled = not _compiled_kernels.get("disabled")
+            if ctx.compiled:
+                ctx.save_for_backward(warped, target, target_mean, target_mean_sq)
+                return result
+        stats = _box_statistics(warped, target)
+        ctx.save_for_backward(warped, target, target_mean, target_mean_sq, *stats)
+        return _ssim_l1_from_statistics(
+            warped, target, *stats, target_mean, target_mean_sq, ssim_weight
+        )
 
     @staticmethod
     def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:
-        warped, target, mu_y, mu_x, xx, xy, yy = ctx.saved_tensors
-        alpha = ctx.ssim_weight
-        c, h, w = warped.shape[-3:]
-        g = grad.unsqueeze(-3) * (1.0 / c)  # per channel
-        a = 2 * mu_x * mu_y + SSIM_C1
-        b = 2 * (xy - mu_x * mu_y) + SSIM_C2
-        cc = mu_x * mu_x + mu_y * mu_y + SSIM_C1
-        d = (xx - mu_x * mu_x) + (yy - mu_y * mu_y) + SSIM_C2
-        ssim = (a * b) / (cc * d)
-        dissimilarity = (1 - ssim) / 2
-        inside = (dissimilarity >= 0) & (dissimilarity <= 1)  # where the clamp passes it on
-        g_ssim = torch.where(inside, g * (-0.5 * alpha), 0.0)  # ∂L/∂SSIM
-        over_ccd = g_ssim / (cc * d)
-        g_mu_x = 2 * mu_y * (b - a) * over_ccd + 2 * mu_x * (g_ssim * ssim) * (1 / d - 1 / cc)
-        g_xy = 2 * a * over_ccd
-        g_xx = -(g_ssim * ssim) / d
-
-        def adjoint(t: Tensor) -> Tensor:
-            return box_mean3_adjoint(t.reshape(-1, c, h, w)).view_as(warped)
-
-        grad_warped = (
-            adjoint(g_mu_x)
-            + 2 * warped * adjoint(g_xx)
-            + target * adjoint(g_xy)
-            + (1 - alpha) * g * torch.sign(warped - target)
-        )
-        return grad_warped, None, None, None, None
+        warped, target, target_mean, target_mean_sq, *stats = ctx.saved_tensors
+        if stats:
+            mu_x, xx, xy = stats
+            grad_warped = _ssim_l1_backward_from_statistics(
+                grad, warped, target, mu_x, xx, xy, target_mean, target_mean_sq, ctx.ssim_weight
+            )
+        else:
+            grad_warped = _run_kernel(
+                "backward",
+                True,
+                grad.contiguous(),
+                warped,
+                target,
+                target_mean,
+                target_mean_sq,
+                ctx.ssim_weight,
+            )
+        return grad_warped, None, None, None, None, None
 
 
 def _reprojection_against_target(
-    warped: Tensor, target: Tensor, target_mean: Tensor, target_mean_sq: Tensor, ssim_weight: float
+    warped: Tensor,
+    target: Tensor,
+    target_mean: Tensor,
+    target_mean_sq: Tensor,
+    ssim_weight: float,
+    compiled: bool = False,
 ) -> Tensor:
     """:func:`reprojection_loss` of many warped images against one target each, with the
     target's box statistics given (computed once per batch instead of once per warp).
@@ -388,12 +524,24 @@ def _reprojection_against_target(
     Args:
         warped: ``(..., B, S, C, H, W)``.
         target, target_mean, target_mean_sq: ``(B, C, H, W)``.
+        compiled: run the kernels through ``torch.compile``.
 
     Returns:
         ``(..., B, S, H, W)``.
     """
+    if not compiled:
+        # Eager, autograd's own backward of the same function is faster than the hand-written
+        # one (which pays off fused by torch.compile); it keeps more intermediates.
+        return _ssim_l1_forward(
+            warped, target[:, None], target_mean[:, None], target_mean_sq[:, None], ssim_weight
+        )
     result: Tensor = _ReprojectionAgainstTarget.apply(
-        warped, target[:, None], target_mean[:, None], target_mean_sq[:, None], ssim_weight
+        warped,
+        target[:, None],
+        target_mean[:, None],
+        target_mean_sq[:, None],
+        ssim_weight,
+        compiled,
     )
     return result
 
@@ -518,6 +666,7 @@ def _photometric_all_scales(
     context: LossContext,
     pixel_mask: Tensor | None,
     config: LossConfig,
+    compiled: bool = False,
 ) -> Tensor:
     """All ``n`` scales in one batched warp and SSIM: upsampled disparities → ``(n, B)``."""
     n, b = len(full_disps), target.shape[0]
@@ -534,7 +683,7 @@ def _photometric_all_scales(
     if target_mean is None or target_mean_sq is None:
         target_mean, target_mean_sq = box_mean3(target), box_mean3(target * target)
     losses = _reprojection_against_target(
-        warped, target, target_mean, target_mean_sq, config.ssim_weight
+        warped, target, target_mean, target_mean_sq, config.ssim_weight, compiled
     )  # (n, B, 2, H, W)
     if context.identity is not None:
         losses = torch.cat([context.identity.expand(n, -1, -1, -1, -1), losses], 2)
@@ -556,6 +705,7 @@ def self_supervised_loss(
     sample_weights: Tensor | None = None,
     generator: torch.Generator | None = None,
     fused: bool = True,
+    compiled: bool = False,
 ) -> LossTerms:
     """The full CoVIO loss of a triplet batch from the networks' outputs.
 
@@ -579,6 +729,10 @@ def self_supervised_loss(
             statistics from the context and shifted-slice box means (default). ``False``: the
             reference formulation, one scale after the other with pooling box means. Both give
             the same loss up to float rounding (the summation order of the box means differs).
+        compiled: with ``fused``, run the SSIM + L1 kernels (forward and backward) through
+            ``torch.compile`` (several times faster on the CPU; a few seconds to compile once
+            per process; eager with a warning where compiling fails). Same values up to float
+            rounding.
 
     Returns:
         :class:`LossTerms`.
@@ -623,7 +777,15 @@ def self_supervised_loss(
     n = len(config.scales)
     if fused:
         per_scale_pr = _photometric_all_scales(
-            upsampled, sources, target, transforms, batch.intrinsics, context, pixel_mask, config
+            upsampled,
+            sources,
+            target,
+            transforms,
+            batch.intrinsics,
+            context,
+            pixel_mask,
+            config,
+            compiled,
         ).unbind(0)
     else:
         per_scale_pr = tuple(

@@ -120,6 +120,8 @@ class OnlineConfig:
             loss, poses, buffer features and the optimiser's master weights stay float32).
         channels_last: networks and their inputs in channels-last memory order (default: faster
             for the CPU's convolutions in both precisions; same values up to float rounding).
+        compile_loss: run the loss's SSIM + L1 kernels through ``torch.compile`` (see
+            :func:`covio.losses.self_supervised_loss`; optimised path only).
         seed: seeds the jitter, the tie noise and the buffer's sampling.
         loss: loss weights and settings (scales and depth range must match the networks).
     """
@@ -139,6 +141,7 @@ class OnlineConfig:
     straightforward: bool = False
     precision: Precision = "fp32"
     channels_last: bool = True
+    compile_loss: bool = False
     seed: int = 0
     loss: LossConfig = field(default_factory=LossConfig)
 
@@ -739,6 +742,7 @@ class Learner:
                 self.config.loss,
                 context=ctx,
                 fused=not self.config.straightforward,
+                compiled=self.config.compile_loss and not self.config.straightforward,
             )
             pose = _pose_to_matrix(axis_angle[0, 1].detach(), translation[0, 1].detach())
             total = terms.total

@@ -32,6 +32,15 @@ import torch
 import torch.distributed as dist
 from torch import Tensor, nn
 
+from covio.accel import (
+    PRECISIONS,
+    Precision,
+    autocast,
+    check_precision,
+    grad_scaler,
+    resolve_device,
+    set_memory_format,
+)
 from covio.batch import TripletBatch, flip_horizontally, jitter_colours
 from covio.data.frame import Frame
 from covio.data.frame import Sequence as FrameSequence
@@ -76,6 +85,12 @@ class PretrainConfig:
             head at this forward motion (:meth:`~covio.models.bundle.Networks.initialise_heads`;
             covio's default). ``None`` for both: PyTorch's default initialisation, as the
             reference implementation (from random weights it does not learn; see the README).
+        precision: ``"fp32"`` (default), ``"bf16"`` or ``"fp16"`` (CUDA, gradient scaling)
+            autocast of the networks' forward passes; the loss, the optimiser and its master
+            weights stay float32 (:mod:`covio.accel`).
+        channels_last: networks and inputs in channels-last memory order (faster on the CPU).
+        compile_loss: the loss's SSIM kernels through ``torch.compile``
+            (:func:`covio.losses.self_supervised_loss`).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -97,7 +112,16 @@ class PretrainConfig:
     imagenet_weights: str | None = None
     initial_depth_m: float | None = 10.0
     initial_forward_m: float | None = 0.5
+    precision: Precision = "fp32"
+    channels_last: bool = True
+    compile_loss: bool = False
     loss: LossConfig = field(default_factory=LossConfig)
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(
+                f"precision: expected one of {', '.join(PRECISIONS)}, got {self.precision!r}"
+            )
 
     def model_config(self) -> ModelConfig:
         return ModelConfig(
@@ -285,24 +309,26 @@ def pretrain(
         resume: continue from ``RUN/training_state.pt`` exactly (weights, optimizer,
             scheduler, epoch, RNG); the stored config must equal ``config``.
         progress: show a tqdm progress bar (rank 0).
-        device: default CUDA (local rank) when available, else CPU.
+        device: ``"auto"``/``None`` (default): CUDA (local rank) when available, else CPU;
+            or ``"cpu"``, ``"cuda"``, ``"cuda:N"``.
         on_step: called after every optimiser step with the global step and the loss terms.
     """
     started_dist = _init_distributed()
     rank, world = _world()
     run_dir = Path(run_dir)
-    if device is None:
+    if device is None or device == "auto":
         if torch.cuda.is_available():
             device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
             torch.cuda.set_device(device)
         else:
             device = torch.device("cpu")
-    device = torch.device(device)
+    device = resolve_device(device)
+    check_precision(config.precision, device)
     try:
         torch.manual_seed(config.seed)
         nets = Networks(config.model_config(), config.imagenet_weights)
         nets.initialise_heads(config.initial_depth_m, config.initial_forward_m)
-        nets = nets.to(device)
+        nets = set_memory_format(nets.to(device), config.channels_last)
         dataset = TripletDataset(
             sequences if sequences is not None else synthetic_sequences(config),
             config.height,
@@ -311,6 +337,7 @@ def pretrain(
         )
         params = [p for p in nets.parameters() if p.requires_grad]
         optimizer = torch.optim.Adam(params, lr=config.learning_rate)
+        scaler = grad_scaler(config.precision, device)
         scheduler = torch.optim.lr_scheduler.StepLR(
             optimizer, config.lr_step_epochs, config.lr_gamma
         )
@@ -318,7 +345,10 @@ def pretrain(
         start_epoch = 0
         state_file = run_dir / "training_state.pt"
         if resume and state_file.exists():
-            stored = json.loads((run_dir / "config.json").read_text())
+            # Through from_dict: settings added since the run was made read as their defaults.
+            stored = PretrainConfig.from_dict(
+                json.loads((run_dir / "config.json").read_text())
+            ).to_dict()
             ours = config.to_dict()
             if {k: v for k, v in stored.items() if k != "epochs"} != {
                 k: v for k, v in ours.items() if k != "epochs"
@@ -370,6 +400,7 @@ def pretrain(
                 progress,
                 writer,
                 on_step,
+                scaler,
             )
             scheduler.step()
             if world > 1:
@@ -431,6 +462,7 @@ def _train_epoch(
     progress: bool,
     writer: Any,
     on_step: Callable[[int, LossTerms], None] | None,
+    scaler: torch.amp.GradScaler | None = None,
 ) -> None:
     from tqdm import tqdm
 
@@ -452,13 +484,25 @@ def _train_epoch(
         t0 = time.perf_counter()
         indices = share[step * config.batch_size : (step + 1) * config.batch_size]
         batch = _augment(dataset.batch(indices), config, generator).to(device)
-        disps, axis_angle, translation = model(batch.network_images)
+        with autocast(config.precision, device):
+            disps, axis_angle, translation = model(batch.network_images)
         terms = self_supervised_loss(
-            batch, disps, axis_angle, translation, config.loss, generator=generator
+            batch,
+            disps,
+            axis_angle,
+            translation,
+            config.loss,
+            generator=generator,
+            compiled=config.compile_loss,
         )
         optimizer.zero_grad(set_to_none=True)
-        terms.total.backward()
-        optimizer.step()
+        if scaler is None:
+            terms.total.backward()
+            optimizer.step()
+        else:  # fp16: scaled loss; the scaler skips a step whose gradients overflowed
+            scaler.scale(terms.total).backward()
+            scaler.step(optimizer)
+            scaler.update()
         seconds = time.perf_counter() - t0
         global_step = epoch * steps + step + 1
         values = {

@@ -250,6 +250,8 @@ class AdaptRun:
         checkpoint: the source model (any format :func:`covio.models.load_checkpoint` reads).
         specs: sequence specs, in order.
         config: the learner's settings.
+        device: where the learner runs (``"auto"``, ``"cpu"``, ``"cuda:N"``; default: the
+            CPU). Not part of the run's description: a run may resume on another device.
         save_every: commit the state every this many frames (and after each sequence).
         lengths_m: KITTI segment lengths of the metrics (short sequences need short ones).
         save_weights: write ``weights/`` per sequence.
@@ -263,6 +265,7 @@ class AdaptRun:
         specs: list[str],
         config: OnlineConfig | None = None,
         *,
+        device: str | torch.device | None = None,
         save_every: int = 25,
         lengths_m: tuple[float, ...] = DEFAULT_LENGTHS_M,
         save_weights: bool = True,
@@ -277,6 +280,7 @@ class AdaptRun:
         self.checkpoint = Path(checkpoint)
         self.specs = list(specs)
         self.config = config if config is not None else OnlineConfig()
+        self.device = device
         self.save_every = save_every
         self.lengths_m = tuple(float(x) for x in lengths_m)
         self.save_weights = save_weights
@@ -379,7 +383,7 @@ class AdaptRun:
             next_frame = int(current["next_frame"])
             finished = list(current["finished"])
             partial = stored["partial"]
-        learner = Learner(nets, self.config, buffer)
+        learner = Learner(nets, self.config, buffer, device=self.device)
         if stored is not None:
             previous = None
             if next_frame > 0 and start_sequence < len(opened):
@@ -484,6 +488,7 @@ def transfer_matrix(
     format: str | None = None,
     source_options: Mapping[str, Any] | None = None,
     progress: bool = False,
+    device: str | torch.device | None = None,
 ) -> Any:
     """The paper's Table 1 with this learner
     (:func:`covio.evaluation.continual.build_transfer_matrix`).
@@ -503,8 +508,8 @@ def transfer_matrix(
     for spec in specs:
         for name, seq in open_sequences(spec, h, w, format, source_options):
             opened[name] = seq
-    learner = Learner(nets, config)
-    frozen = Learner(nets, dataclasses.replace(config, adapt=False))
+    learner = Learner(nets, config, device=device)
+    frozen = Learner(nets, dataclasses.replace(config, adapt=False), device=device)
     steps = [0]
 
     def summary(outcome: SequenceOutcome) -> tuple[float, float]:

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from covio.cli.data import add_source_options, source_options
+from covio.cli.options import add_device_options, resolve_device_option
 from covio.evaluation.kitti import parse_lengths
 from covio.losses import LossConfig
 from covio.models.bundle import ModelConfig
@@ -21,8 +22,10 @@ SPEC_HELP = (
 
 
 def add_learner_options(parser: argparse.ArgumentParser) -> None:
-    """The learner's settings (:class:`covio.online.OnlineConfig`) as options."""
+    """The learner's settings (:class:`covio.online.OnlineConfig`) as options, with
+    ``--device`` and ``--precision``."""
     d = OnlineConfig()
+    add_device_options(parser, "the learner's networks")
     g = parser.add_argument_group("learner")
     g.add_argument(
         "--mode",
@@ -44,7 +47,21 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         default=d.pose_from,
         help="output pose from the last cycle's forward (reference) or a fresh one after it",
     )
-    g.add_argument("--straightforward", action="store_true", help="recompute all every cycle")
+    g.add_argument(
+        "--straightforward",
+        action="store_true",
+        help="the reference workload: recompute all every cycle, reference loss formulation",
+    )
+    g.add_argument(
+        "--no-channels-last",
+        action="store_true",
+        help="keep networks in contiguous NCHW order (default: channels-last, faster)",
+    )
+    g.add_argument(
+        "--compile-loss",
+        action="store_true",
+        help="fuse the loss's SSIM kernels with torch.compile (faster; compiles a few seconds)",
+    )
     g.add_argument("--seed", type=int, default=d.seed)
     g.add_argument(
         "--lengths",
@@ -68,6 +85,9 @@ def learner_config(
         use_diversity_test=not args.no_diversity_test,
         pose_from=args.pose_from,
         straightforward=args.straightforward,
+        precision=args.precision,
+        channels_last=not args.no_channels_last,
+        compile_loss=args.compile_loss,
         seed=args.seed,
         loss=(
             LossConfig(scales=tuple(model))
@@ -147,11 +167,17 @@ def _source_options(args: argparse.Namespace) -> dict[str, object]:
 def run_adapt(args: argparse.Namespace) -> int:
     from covio.runs import AdaptRun
 
+    try:
+        device = resolve_device_option(args)
+    except ValueError as exc:
+        print(f"covio adapt: error: {exc}", file=sys.stderr)
+        return 2
     run = AdaptRun(
         args.run,
         args.checkpoint,
         list(args.sequences),
         learner_config(args, _model(args.checkpoint)),
+        device=device,
         save_every=args.save_every,
         lengths_m=_lengths(args),
         save_weights=not args.no_weights,
@@ -181,11 +207,17 @@ def run_adapt(args: argparse.Namespace) -> int:
 def run_transfer(args: argparse.Namespace) -> int:
     from covio.runs import transfer_matrix
 
+    try:
+        device = resolve_device_option(args)
+    except ValueError as exc:
+        print(f"covio transfer: error: {exc}", file=sys.stderr)
+        return 2
     matrix = transfer_matrix(
         args.checkpoint,
         list(args.sequences),
         learner_config(args, _model(args.checkpoint)),
         args.out,
+        device=device,
         lengths_m=_lengths(args),
         format=args.format,
         source_options=_source_options(args),

@@ -22,9 +22,11 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import sys
 import time
 from pathlib import Path
 
+from covio.cli.options import add_device_options, resolve_device_option
 from covio.synth import list_domains
 
 MODES = ("only-source", "no-replay", "covio")
@@ -52,6 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", type=Path, default=None, help="instead of the shipped model")
     p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    add_device_options(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -67,6 +70,11 @@ def run(args: argparse.Namespace) -> int:
     from covio.synth import SyntheticSequence
 
     start = time.perf_counter()
+    try:
+        device = resolve_device_option(args)
+    except ValueError as exc:
+        print(f"covio demo: error: {exc}", file=sys.stderr)
+        return 2
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.checkpoint is not None:
@@ -87,16 +95,21 @@ def run(args: argparse.Namespace) -> int:
         frames = FrameList(list(seq), name=f"{domain}_s{args.seed + offset}", domain=domain)
         targets.append((frames.name, frames))
     loss = loss_config_for(source.config)
+    precision = args.precision
     configs = {
-        "only-source": OnlineConfig(adapt=False, loss=loss),
-        "no-replay": OnlineConfig(batch_size=1, update_cycles=args.cycles, loss=loss),
-        "covio": OnlineConfig(batch_size=3, update_cycles=args.cycles, loss=loss),
+        "only-source": OnlineConfig(adapt=False, loss=loss, precision=precision),
+        "no-replay": OnlineConfig(
+            batch_size=1, update_cycles=args.cycles, loss=loss, precision=precision
+        ),
+        "covio": OnlineConfig(
+            batch_size=3, update_cycles=args.cycles, loss=loss, precision=precision
+        ),
     }
     results: dict[str, dict[str, object]] = {}
     outcomes: dict[str, dict[str, SequenceOutcome]] = {}
     for mode in args.modes:
         t0 = time.perf_counter()
-        learner = Learner(copy.deepcopy(source), configs[mode])
+        learner = Learner(copy.deepcopy(source), configs[mode], device=device)
         outcomes[mode] = {}
         rows: dict[str, object] = {}
         for index, (name, frames) in enumerate(targets):
@@ -113,7 +126,9 @@ def run(args: argparse.Namespace) -> int:
             )
         # Retention: the final model, frozen, on the first domain again.
         first_name, first_frames = targets[0]
-        frozen = Learner(learner.nets, OnlineConfig(adapt=False, loss=loss))
+        frozen = Learner(
+            learner.nets, OnlineConfig(adapt=False, loss=loss, precision=precision), device=device
+        )
         again = run_learner_on(frozen, first_frames, first_name)
         retained = errors_of(again.ground_truth, again.estimate, LENGTHS_M)
         rows[f"{first_name} after all"] = (

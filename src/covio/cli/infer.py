@@ -10,7 +10,9 @@ import numpy as np
 import torch
 from PIL import Image
 
+from covio.accel import autocast, set_memory_format
 from covio.batch import image_to_tensor
+from covio.cli.options import add_device_options, resolve_device_option
 from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write, atomic_write_text
 from covio.models.checkpoint import CheckpointError, load_checkpoint
@@ -32,6 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("image", type=Path)
     parser.add_argument("next_image", type=Path, nargs="?", metavar="NEXT_IMAGE")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR")
+    add_device_options(parser)
     parser.set_defaults(func=run)
 
 
@@ -58,16 +61,24 @@ def _colourise(disp: np.ndarray) -> np.ndarray:
 
 def run(args: argparse.Namespace) -> int:
     try:
+        device = resolve_device_option(args)
+    except ValueError as exc:
+        print(f"covio infer: error: {exc}", file=sys.stderr)
+        return 2
+    try:
         nets = load_checkpoint(args.checkpoint)
     except CheckpointError as exc:
         print(f"covio infer: error: {exc}", file=sys.stderr)
         return 1
+    nets = set_memory_format(nets.to(device).eval(), True)
     cfg = nets.config
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
-    image = _load_image(args.image, cfg.width, cfg.height)
+    image = _load_image(args.image, cfg.width, cfg.height).to(device)
     with torch.no_grad():
-        disp = nets.disparities(image)[0]
+        with autocast(args.precision, device):
+            disp = nets.disparities(image)[0]
+        disp = disp.float().cpu()
         depth = nets.depth(disp)
         disp_np = disp[0, 0].numpy().astype(np.float32)
         depth_np = depth[0, 0].numpy().astype(np.float32)
@@ -77,8 +88,10 @@ def run(args: argparse.Namespace) -> int:
         atomic_write(out / "disparity.png", lambda p: png.save(p, format="PNG"))
         written = ["disparity.npy", "depth.npy", "disparity.png"]
         if args.next_image is not None:
-            second = _load_image(args.next_image, cfg.width, cfg.height)
-            axis_angle, translation = nets.pose(image, second)
+            second = _load_image(args.next_image, cfg.width, cfg.height).to(device)
+            with autocast(args.precision, device):
+                axis_angle, translation = nets.pose(image, second)
+            axis_angle, translation = axis_angle.double().cpu(), translation.double().cpu()
             # PoseNet gives T_second_first; the camera pose of the second frame is its inverse.
             pose = pose_vector_to_matrix(axis_angle, translation, invert=True)[0].double().numpy()
             text = "\n".join(" ".join(f"{v:.9f}" for v in row) for row in pose) + "\n"

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 from pathlib import Path
 
 from covio.cli.data import add_source_options, source_options
+from covio.cli.options import add_device_options, resolve_device_option
 from covio.data.sources import FORMATS, detect_format, open_source
 from covio.losses import LossConfig
 from covio.pretrain import PretrainConfig, pretrain
@@ -77,6 +79,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
     parser.add_argument("--no-progress", action="store_true")
+    add_device_options(parser)
+    parser.add_argument(
+        "--compile-loss",
+        action="store_true",
+        help="fuse the loss's SSIM kernels with torch.compile (faster; compiles a few seconds)",
+    )
     parser.add_argument(
         "--source",
         type=Path,
@@ -95,6 +103,11 @@ def _optional_float(text: str) -> float | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    try:
+        device = resolve_device_option(args)
+    except ValueError as exc:
+        print(f"covio pretrain: error: {exc}", file=sys.stderr)
+        return 2
     config = PretrainConfig(
         domains=tuple(args.domains),
         frames=args.frames,
@@ -113,6 +126,8 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         initial_depth_m=args.initial_depth,
         initial_forward_m=args.initial_forward,
+        precision=args.precision,
+        compile_loss=args.compile_loss,
         loss=LossConfig(),
     )
     if args.resume and (args.out / "config.json").exists():
@@ -128,7 +143,12 @@ def run(args: argparse.Namespace) -> int:
             )
             sequences += opened if isinstance(opened, list) else [opened]
     pretrain(
-        config, args.out, sequences=sequences, resume=args.resume, progress=not args.no_progress
+        config,
+        args.out,
+        sequences=sequences,
+        resume=args.resume,
+        progress=not args.no_progress,
+        device=None if args.device == "auto" else device,
     )
     print(f"pretrained: {args.out / 'checkpoints'}")
     return 0

@@ -44,6 +44,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--learner-threads", type=int, default=1, help="torch threads of the learner")
     p.add_argument("--predictor-threads", type=int, default=1, help="torch threads here")
     p.add_argument(
+        "--predictor-device",
+        default=None,
+        help="where the predictor runs with --async (default: --device)",
+    )
+    p.add_argument(
         "--drain",
         type=float,
         default=0.0,
@@ -64,10 +69,19 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from covio.cli.adapt import _lengths, learner_config
+    from covio.cli.options import resolve_device_option
     from covio.models.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
     from covio.runs import open_sequences
 
     torch.set_num_threads(args.predictor_threads)
+    try:
+        args.device = resolve_device_option(args)
+        if args.predictor_device is None:
+            args.predictor_device = args.device
+        args.predictor_device = resolve_device_option(args, "predictor_device")
+    except ValueError as exc:
+        print(f"covio run: error: {exc}", file=sys.stderr)
+        return 2
     try:
         networks = load_checkpoint(args.checkpoint)
     except CheckpointError as exc:
@@ -96,6 +110,8 @@ def run(args: argparse.Namespace) -> int:
         "publish_every": args.publish_every,
         "learner_threads": args.learner_threads,
         "predictor_threads": args.predictor_threads,
+        "device": args.device,
+        "predictor_device": args.predictor_device,
         "online": online.to_dict(),
     }
     (run_dir / "run.json").write_text(json.dumps(description, indent=2) + "\n")
@@ -105,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.asynchronous:
         from covio.online import Learner
 
-        learner = Learner(networks, online)
+        learner = Learner(networks, online, device=args.device)
     for position, (name, sequence) in enumerate(specs):
         folder = f"{position:02d}_{name}"
         start = time.perf_counter()
@@ -153,8 +169,14 @@ def _run_async(
         num_threads=args.learner_threads,
         sequence_name=name,
         extra_delay_s=args.learner_delay,
+        device=args.device,
     )
-    odometry = RealtimeOdometry(networks, RealtimeConfig(learner=settings, adapt=online.adapt))
+    odometry = RealtimeOdometry(
+        networks,
+        RealtimeConfig(
+            learner=settings, adapt=online.adapt, predictor_device=args.predictor_device
+        ),
+    )
     odometry.start(state_path=state)
     try:
         result = play(odometry, frames, rate_hz=args.rate, drain_s=args.drain)

@@ -115,6 +115,8 @@ class LearnerSettings:
         sequence_name: name of the deployment (keys of replay-buffer entries).
         extra_delay_s: sleep after every step (to slow the learner down in tests/benchmarks).
         start_timeout_s: how long :meth:`LearnerProcess.start` waits for the child to load.
+        device: where the learner's networks run (``"auto"``, ``"cpu"``, ``"cuda:N"``); it may
+            differ from the predictor's. Its precision is ``online.precision``.
     """
 
     online: OnlineConfig = field(default_factory=OnlineConfig)
@@ -123,6 +125,7 @@ class LearnerSettings:
     sequence_name: str = "sequence"
     extra_delay_s: float = 0.0
     start_timeout_s: float = 120.0
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         if self.publish_every < 1:
@@ -232,7 +235,7 @@ def _learner_main(
         version, published = channel.read_state()
         if version > 0:  # a restart: continue from the last published decoders
             nets.load_state_dict(published, strict=False)
-        learner = Learner(nets, settings.online)
+        learner = Learner(nets, settings.online, device=settings.device)
         learner.begin_sequence(settings.sequence_name)
         if state_path is not None:  # a saved learner (weights, optimiser, buffer) continues
             _load_state(learner, Path(state_path))

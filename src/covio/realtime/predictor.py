@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from covio.accel import Precision, autocast, check_precision, resolve_device, set_memory_format
 from covio.batch import image_to_tensor
 from covio.data.frame import Frame
 from covio.data.gating import DistanceGate
@@ -63,7 +64,10 @@ class Predictor:
         prefix: the pose decoder's key prefix in the channel's layout.
         min_distance_m: IMU distance gate as in the learner (frames closer than this to the last
             kept frame get no network pass and an identity motion; 0 disables the gate).
-        device: where PoseNet runs.
+        device: where PoseNet runs (``"auto"``, ``"cpu"``, ``"cuda:N"``).
+        precision: ``"fp32"``, ``"bf16"`` or ``"fp16"`` (CUDA) autocast of PoseNet (the pose is
+            composed in float64 either way), see :mod:`covio.accel`.
+        channels_last: PoseNet in channels-last memory order (faster on the CPU).
     """
 
     def __init__(
@@ -74,10 +78,18 @@ class Predictor:
         prefix: str = POSE_PREFIX,
         min_distance_m: float = 0.2,
         device: str | torch.device = "cpu",
+        precision: Precision = "fp32",
+        channels_last: bool = True,
     ) -> None:
-        self.device = torch.device(device)
-        self.pose_encoder: nn.Module = networks.pose_encoder.to(self.device).eval()
-        self.pose_decoder: nn.Module = networks.pose_decoder.to(self.device).eval()
+        self.device = resolve_device(device)
+        check_precision(precision, self.device)
+        self.precision = precision
+        self.pose_encoder: nn.Module = set_memory_format(
+            networks.pose_encoder.to(self.device).eval(), channels_last
+        )
+        self.pose_decoder: nn.Module = set_memory_format(
+            networks.pose_decoder.to(self.device).eval(), channels_last
+        )
         self.height, self.width = networks.config.height, networks.config.width
         self.channel = channel
         self.prefix = prefix
@@ -124,7 +136,8 @@ class Predictor:
         """``(3, H, W)`` images in ``[0, 1]`` at network resolution → ``(4, 4)`` float64
         ``T_later_earlier``."""
         pair = torch.cat([earlier, later], 0)[None].to(self.device)
-        axis_angle, translation = self.pose_decoder(self.pose_encoder(pair)[-1])
+        with autocast(self.precision, self.device):
+            axis_angle, translation = self.pose_decoder(self.pose_encoder(pair)[-1])
         T = pose_vector_to_matrix(axis_angle[:, 0].double(), translation[:, 0].double())[0]
         return T.cpu().numpy()
 

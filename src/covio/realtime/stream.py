@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from covio.accel import Precision
 from covio.data.frame import Frame, Imu
 from covio.data.resize import resize_frame
 from covio.models.bundle import Networks
@@ -53,6 +54,10 @@ class RealtimeConfig:
         predictor_min_distance_m: the predictor's distance gate (``None``: the learner's
             ``min_distance_m``; 0: a network pass for every frame).
         max_pending_estimates: estimates kept for :meth:`RealtimeOdometry.get` (oldest dropped).
+        predictor_device: where the predictor's PoseNet runs (the learner's device is
+            ``learner.device``; the two may differ).
+        predictor_precision: the predictor's precision (``None``: the learner's,
+            ``learner.online.precision``).
     """
 
     learner: LearnerSettings = field(default_factory=LearnerSettings)
@@ -60,6 +65,8 @@ class RealtimeConfig:
     publish_parts: tuple[str, ...] = ("pose_decoder", "depth_decoder")
     predictor_min_distance_m: float | None = None
     max_pending_estimates: int = 1000
+    predictor_device: str = "cpu"
+    predictor_precision: Precision | None = None
 
     def __post_init__(self) -> None:
         if "pose_decoder" not in self.publish_parts:
@@ -119,7 +126,15 @@ class RealtimeOdometry:
         min_distance = self.config.predictor_min_distance_m
         if min_distance is None:
             min_distance = self.config.learner.online.min_distance_m
-        self.predictor = Predictor(self.networks, self.channel, min_distance_m=min_distance)
+        online = self.config.learner.online
+        self.predictor = Predictor(
+            self.networks,
+            self.channel,
+            min_distance_m=min_distance,
+            device=self.config.predictor_device,
+            precision=self.config.predictor_precision or online.precision,
+            channels_last=online.channels_last,
+        )
         if self.config.adapt:
             source = self._source
             if source is None:
