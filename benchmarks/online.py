@@ -45,10 +45,16 @@ MODES = {
     "optimised-bf16": {"precision": "bf16"},
     "optimised-fp32-compiled": {"compile_loss": True},
     "optimised-bf16-compiled": {"precision": "bf16", "compile_loss": True},
+    "optimised-fp32-micro1": {"micro_batch_size": 1},
+    "optimised-bf16-compiled-micro1": {
+        "precision": "bf16",
+        "compile_loss": True,
+        "micro_batch_size": 1,
+    },
 }
 
 
-def child(height: int, width: int, mode: str, frames: int, threads: int) -> dict:
+def child(height: int, width: int, mode: str, frames: int, threads: int, allocator: bool) -> dict:
     import torch
 
     from covio.models.bundle import ModelConfig, Networks
@@ -56,6 +62,10 @@ def child(height: int, width: int, mode: str, frames: int, threads: int) -> dict
     from covio.synth import SyntheticSequence
 
     torch.set_num_threads(threads)
+    if allocator:
+        from covio.accel import tune_allocator
+
+        tune_allocator()
     torch.manual_seed(0)
     nets = Networks(ModelConfig(height=height, width=width))
     config = OnlineConfig(batch_size=3, update_cycles=5, threshold=1.01, **MODES[mode])
@@ -126,6 +136,11 @@ def main() -> int:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--quick", action="store_true", help="320x96 only")
     parser.add_argument(
+        "--default-allocator",
+        action="store_true",
+        help="leave glibc's malloc as it is (default: covio.accel.tune_allocator, as covio does)",
+    )
+    parser.add_argument(
         "--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)}"
     )
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -133,7 +148,8 @@ def main() -> int:
     args = parser.parse_args()
     if args.child:
         h, w, mode = args.child
-        print(json.dumps(child(int(h), int(w), mode, args.frames, args.threads)))
+        allocator = not args.default_allocator
+        print(json.dumps(child(int(h), int(w), mode, args.frames, args.threads, allocator)))
         return 0
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     unknown = [m for m in modes if m not in MODES]
@@ -152,6 +168,7 @@ def main() -> int:
             "backbone": "resnet18",
             "frames_measured": args.frames,
             "modes": {m: MODES[m] for m in modes},
+            "tuned_allocator": not args.default_allocator,
         },
         "learner": {},
     }
@@ -171,6 +188,7 @@ def main() -> int:
                     str(args.frames),
                     "--threads",
                     str(args.threads),
+                    *(["--default-allocator"] if args.default_allocator else []),
                 ],
                 check=True,
                 capture_output=True,

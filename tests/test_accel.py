@@ -237,3 +237,15 @@ def test_infer_in_bf16_gives_the_fp32_depth_and_pose(tmp_path: Path) -> None:
     assert d16.dtype == np.float32
     np.testing.assert_allclose(d16, d32, rtol=0.05)
     np.testing.assert_allclose(p16, p32, atol=2e-3)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_tune_allocator_applies_and_is_idempotent() -> None:
+    from covio.accel import tune_allocator
+
+    assert tune_allocator() is True
+    assert tune_allocator() is True
+    # big tensors still allocate and free normally afterwards
+    x = torch.ones(64, 1 << 20)
+    assert float(x.sum()) == 64 * (1 << 20)
+    del x

@@ -124,6 +124,21 @@ def test_channels_last_equals_contiguous_up_to_rounding(networks, frames):
     _assert_same_run_up_to_rounding(outputs[0], outputs[1], networks.state_dict())
 
 
+def test_micro_batches_equal_the_whole_batch_up_to_rounding(networks, frames):
+    # Batch norm is frozen, so one sample per forward/backward with accumulated gradients is
+    # the same update as the whole batch at once.
+    outputs = []
+    for micro in (1, None):
+        nets = copy.deepcopy(networks)
+        config = OnlineConfig(update_cycles=2, threshold=1.01, micro_batch_size=micro)
+        _, results = _run(nets, frames, config)
+        outputs.append((nets.state_dict(), [r.pose for r in results], results))
+    assert max(r.replay_samples for r in outputs[0][2]) == 2
+    _assert_same_run_up_to_rounding(outputs[0], outputs[1], networks.state_dict())
+    with pytest.raises(ValueError, match="micro_batch_size"):
+        OnlineConfig(micro_batch_size=0)
+
+
 def test_pose_after_update_differs_from_last_cycle(networks, frames):
     a = _run(copy.deepcopy(networks), frames[:4], FAST)[1]
     config = OnlineConfig(update_cycles=2, threshold=1.01, pose_from="after_update")

@@ -14,11 +14,17 @@
 * **Memory format** (:func:`to_memory_format`): channels-last (NHWC) for the networks and their
   4-D inputs, faster for the CPU's oneDNN convolutions in both precisions (measured in
   ``benchmarks/online.py``).
+* **Allocator** (:func:`tune_allocator`): glibc returns every freed block above 32 MB to the
+  operating system and faults it in again on the next allocation; the loss's full-resolution
+  tensors are that large, and a 640×192 update step spent a third of its time in the kernel
+  doing so. ``covio``'s commands and processes keep freed memory instead.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import sys
 from collections.abc import Iterator
 from typing import Literal, TypeVar, get_args
 
@@ -34,6 +40,7 @@ __all__ = [
     "resolve_device",
     "set_memory_format",
     "to_memory_format",
+    "tune_allocator",
 ]
 
 Precision = Literal["fp32", "bf16", "fp16"]
@@ -124,3 +131,37 @@ def set_memory_format(module: ModuleT, channels_last: bool) -> ModuleT:
     """``module`` with its 4-D parameters in channels-last (or contiguous) order, in place."""
     module.to(memory_format=torch.channels_last if channels_last else torch.contiguous_format)
     return module
+
+
+_M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_THRESHOLD = -1, -2, -3
+_allocator_tuned = False
+
+
+def tune_allocator(keep_bytes: int = 1 << 30) -> bool:
+    """Make glibc's ``malloc`` keep freed memory for reuse (process-wide, idempotent).
+
+    Sets ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` to ``keep_bytes`` (default 1 GiB) and
+    ``M_TOP_PAD`` to 256 MiB, as ``MALLOC_MMAP_THRESHOLD_`` etc. would: large tensors then come
+    from the heap instead of fresh ``mmap`` pages that the kernel must zero on every allocation.
+    The peak resident memory is unchanged; memory freed after the peak stays with the process.
+    Returns ``True`` where it applied (Linux with glibc), ``False`` elsewhere (a no-op).
+    """
+    global _allocator_tuned
+    if _allocator_tuned:
+        return True
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        ok = all(
+            libc.mallopt(option, value) == 1
+            for option, value in (
+                (_M_MMAP_THRESHOLD, keep_bytes),
+                (_M_TRIM_THRESHOLD, keep_bytes),
+                (_M_TOP_PAD, 1 << 28),
+            )
+        )
+    except (OSError, AttributeError):  # not glibc (musl, ...)
+        return False
+    _allocator_tuned = ok
+    return ok

@@ -110,6 +110,17 @@ class TripletBatch:
             },
         )
 
+    def rows(self, rows: slice) -> TripletBatch:
+        """The samples ``rows`` (a slice along ``B``) of every tensor."""
+        return dataclasses.replace(
+            self,
+            **{
+                f.name: getattr(self, f.name)[rows]
+                for f in dataclasses.fields(self)
+                if getattr(self, f.name) is not None
+            },
+        )
+
     @staticmethod
     def collate(items: Sequence[TripletBatch]) -> TripletBatch:
         """Concatenate batches along B (optional fields must be present in all or none)."""

@@ -222,6 +222,22 @@ class LossContext:
     target_mean: Tensor | None = None
     target_mean_sq: Tensor | None = None
 
+    def rows(self, rows: slice) -> LossContext:
+        """The context of the samples ``rows`` (a slice along ``B``), for
+        ``batch.rows(rows)``."""
+
+        def pick(value: Tensor | None) -> Tensor | None:
+            return None if value is None else value[rows]
+
+        return LossContext(
+            pick(self.identity),
+            self.rays[rows],
+            [t[rows] for t in self.targets],
+            None if self.masks is None else [m[rows] for m in self.masks],
+            pick(self.target_mean),
+            pick(self.target_mean_sq),
+        )
+
 
 def prepare_loss_context(
     batch: TripletBatch,

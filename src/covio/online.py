@@ -122,6 +122,11 @@ class OnlineConfig:
             for the CPU's convolutions in both precisions; same values up to float rounding).
         compile_loss: run the loss's SSIM + L1 kernels through ``torch.compile`` (see
             :func:`covio.losses.self_supervised_loss`; optimised path only).
+        micro_batch_size: samples per forward/backward pass in the optimised path, gradients
+            accumulated over the batch before the one optimiser step (``None``: the whole batch
+            at once). Batch norm is frozen, so the samples are independent and the update is
+            the same up to float rounding; one sample at a time keeps a third of the
+            activations of b = 3 in memory.
         seed: seeds the jitter, the tie noise and the buffer's sampling.
         loss: loss weights and settings (scales and depth range must match the networks).
     """
@@ -142,6 +147,7 @@ class OnlineConfig:
     precision: Precision = "fp32"
     channels_last: bool = True
     compile_loss: bool = False
+    micro_batch_size: int | None = None
     seed: int = 0
     loss: LossConfig = field(default_factory=LossConfig)
 
@@ -154,6 +160,8 @@ class OnlineConfig:
             raise ValueError(
                 f"pose_from: expected 'last_cycle' or 'after_update', got {self.pose_from!r}"
             )
+        if self.micro_batch_size is not None and self.micro_batch_size < 1:
+            raise ValueError(f"micro_batch_size must be >= 1, got {self.micro_batch_size}")
         if self.precision not in PRECISIONS:
             raise ValueError(
                 f"precision: expected one of {', '.join(PRECISIONS)}, got {self.precision!r}"
@@ -657,17 +665,21 @@ class Learner:
         seconds["encode"] = time.perf_counter() - t0
         t1 = time.perf_counter()
 
-        def forward() -> tuple[list[Tensor], Tensor, Tensor]:
+        def forward(rows: slice) -> tuple[list[Tensor], Tensor, Tensor]:
+            k = rows.stop - rows.start
+            pairs = torch.cat([pose_feature[rows], pose_feature[b + rows.start : b + rows.stop]], 0)
             with self._autocast():
-                disparities = self.nets.depth_decoder(depth_features)
-                axis_angle, translation = self.nets.pose_decoder(pose_feature)
+                disparities = self.nets.depth_decoder([f[rows] for f in depth_features])
+                axis_angle, translation = self.nets.pose_decoder(pairs)
             return (
                 disparities,
-                self._split_pose(axis_angle[:, 0], b),
-                self._split_pose(translation[:, 0], b),
+                self._split_pose(axis_angle[:, 0], k),
+                self._split_pose(translation[:, 0], k),
             )
 
-        pose = self._run_cycles(batch, forward, context, result)
+        step = self.config.micro_batch_size or b
+        chunks = [slice(start, min(start + step, b)) for start in range(0, b, step)]
+        pose = self._run_cycles(batch, forward, context, result, chunks=chunks)
         if self.config.pose_from == "after_update":
             with torch.no_grad(), self._autocast():
                 axis_angle, translation = self.nets.pose_decoder(pose_feature)
@@ -690,7 +702,8 @@ class Learner:
         b = batch.batch_size
         contexts: list[Any] = []
 
-        def forward() -> tuple[list[Tensor], Tensor, Tensor]:
+        def forward(rows: slice) -> tuple[list[Tensor], Tensor, Tensor]:
+            del rows  # always the whole batch
             net_images = batch.network_images
             # Everything again: both encoders (the current centre first, as the buffer update
             # needs it alone, then the replay centres), the loss context.
@@ -727,41 +740,58 @@ class Learner:
         context: Any,
         result: StepResult,
         contexts: list[Any] | None = None,
+        chunks: list[slice] | None = None,
     ) -> np.ndarray:
         """``c`` cycles of forward, loss, backward, step; returns the last forward's pose of the
-        current pair (t−1, t)."""
+        current pair (t−1, t). ``forward(rows)`` gives the networks' outputs for the samples
+        ``rows``; ``chunks``: the slices of the batch that pass forward and backward one after
+        the other (gradients accumulated, the current triplet in the first)."""
         pose = np.full((4, 4), np.nan)
+        b = batch.batch_size
+        chunks = chunks or [slice(0, b)]
+        weights = torch.full((b,), 1.0 / b, dtype=batch.images.dtype, device=batch.images.device)
         for cycle in range(self.config.update_cycles):
-            disparities, axis_angle, translation = forward()
-            ctx = context if contexts is None else contexts[-1]
-            terms: LossTerms = self_supervised_loss(
-                batch,
-                disparities,
-                axis_angle,
-                translation,
-                self.config.loss,
-                context=ctx,
-                fused=not self.config.straightforward,
-                compiled=self.config.compile_loss and not self.config.straightforward,
-            )
-            pose = _pose_to_matrix(axis_angle[0, 1].detach(), translation[0, 1].detach())
-            total = terms.total
-            if cycle == 0:
-                result.first_loss = float(total.detach())
-            result.losses = {
-                "loss": float(total.detach()),
-                "photometric": float(terms.photometric[0].detach()),
-                "smoothness": float(terms.smoothness[0].detach()),
-                "velocity": float(terms.velocity[0].detach()),
-            }
             self.optimizer.zero_grad(set_to_none=True)
-            if not torch.isfinite(total):
+            total_value, finite = 0.0, True
+            for rows in chunks:
+                disparities, axis_angle, translation = forward(rows)
+                whole = rows.start == 0 and rows.stop == b
+                ctx = context if contexts is None else contexts[-1]
+                terms: LossTerms = self_supervised_loss(
+                    batch if whole else batch.rows(rows),
+                    disparities,
+                    axis_angle,
+                    translation,
+                    self.config.loss,
+                    context=ctx if whole or ctx is None else ctx.rows(rows),
+                    sample_weights=weights[rows],
+                    fused=not self.config.straightforward,
+                    compiled=self.config.compile_loss and not self.config.straightforward,
+                )
+                total = terms.total
+                total_value += float(total.detach())
+                if rows.start == 0:  # the current triplet
+                    pose = _pose_to_matrix(axis_angle[0, 1].detach(), translation[0, 1].detach())
+                    result.losses = {
+                        "photometric": float(terms.photometric[0].detach()),
+                        "smoothness": float(terms.smoothness[0].detach()),
+                        "velocity": float(terms.velocity[0].detach()),
+                    }
+                if not torch.isfinite(total):
+                    finite = False
+                    break
+                if self.scaler is None:
+                    total.backward()
+                else:  # fp16: scale the loss so small gradients do not underflow
+                    self.scaler.scale(total).backward()
+            result.losses = {"loss": total_value, **result.losses}
+            if cycle == 0:
+                result.first_loss = total_value
+            if not finite:
+                self.optimizer.zero_grad(set_to_none=True)
                 self._skip_update(result)
                 continue
-            if self.scaler is None:
-                total.backward()
-            else:  # fp16: scale the loss so small gradients do not underflow
-                self.scaler.scale(total).backward()
+            if self.scaler is not None:
                 self.scaler.unscale_(self.optimizer)
             grads = [p.grad for p in self.parameters if p.grad is not None]
             if grads and not all(bool(torch.isfinite(g).all()) for g in grads):

@@ -42,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from covio.accel import tune_allocator
+
+    tune_allocator()  # the commands' processes keep freed tensor memory (see covio.accel)
     parser = build_parser()
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):

@@ -227,6 +227,9 @@ def _learner_main(
     state_path: str | None,
 ) -> None:
     """Entry point of the learner process (spawn)."""
+    from covio.accel import tune_allocator
+
+    tune_allocator()
     torch.set_num_threads(settings.num_threads)
     channel: WeightChannel | None = None
     try:
