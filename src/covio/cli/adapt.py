@@ -62,6 +62,13 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="fuse the loss's SSIM kernels with torch.compile (faster; compiles a few seconds)",
     )
+    g.add_argument(
+        "--micro-batch-size",
+        type=int,
+        default=None,
+        metavar="M",
+        help="samples per forward/backward pass, gradients accumulated (1: least memory)",
+    )
     g.add_argument("--seed", type=int, default=d.seed)
     g.add_argument(
         "--lengths",
@@ -88,6 +95,7 @@ def learner_config(
         precision=args.precision,
         channels_last=not args.no_channels_last,
         compile_loss=args.compile_loss,
+        micro_batch_size=args.micro_batch_size,
         seed=args.seed,
         loss=(
             LossConfig(scales=tuple(model))
