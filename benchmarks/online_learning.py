@@ -121,6 +121,10 @@ def compare_precisions(args: argparse.Namespace) -> int:
         if result is None:
             return 1
         tables[precision] = result
+        atomic_write_text(  # kept even if a later part fails
+            args.out.with_name(f"online_learning_{precision}.json"),
+            json.dumps(result, indent=2) + "\n",
+        )
     comparison: dict[str, dict] = {}
     for part in ("adaptation_on_first", "retention_on_first_after_second"):
         ref, ours = tables["fp32"][part], tables["bf16"][part]
@@ -133,7 +137,7 @@ def compare_precisions(args: argparse.Namespace) -> int:
                 "relative": abs(b - a) / a if a else None,
                 "within_10_percent_or_half_point": abs(b - a) <= max(0.1 * a, 0.5),
             }
-        order = [sorted(t[part], key=lambda m, t=t: t[part][m][0]) for t in (ref, ours)]
+        order = [sorted(t, key=lambda m, t=t: t[m][0]) for t in (ref, ours)]
         comparison[part] = {"modes": rows, "same_order": order[0] == order[1], "order": order}
     losses = {p: per_cycle_losses(args, p) for p in ("fp32", "bf16")}
     comparison["per_cycle_loss_first_last"] = {
