@@ -386,3 +386,19 @@ def test_demo_runs(tmp_path):
     assert set(results["results"]) == {"only-source", "no-replay", "covio"}
     assert (out / "trajectory_night_city_s1.png").stat().st_size > 1000
     assert (out / "runs" / "covio" / "01_forest_road_s2" / "trajectory_kitti.txt").is_file()
+
+
+def test_online_config_round_trips_through_json():
+    config = OnlineConfig(
+        batch_size=2,
+        update_cycles=3,
+        buffer_size=None,
+        policy="fifo",
+        precision="bf16",
+        channels_last=False,
+        compile_loss=True,
+        micro_batch_size=1,
+    )
+    assert OnlineConfig.from_dict(config.to_dict()) == config
+    assert OnlineConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    assert OnlineConfig.from_dict({}) == OnlineConfig()  # settings added later read as defaults
