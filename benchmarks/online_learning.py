@@ -43,7 +43,17 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--precision", choices=["fp32", "bf16"], default="fp32")
     parser.add_argument("--compare-precisions", action="store_true")
+    parser.add_argument(
+        "--kitti-excerpt",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="instead: only-source, no-replay and CoVIO on these real KITTI frames in fp32 and "
+        "bf16 (e.g. ../shared/data/kitti_odometry_excerpt)",
+    )
     args = parser.parse_args()
+    if args.kitti_excerpt is not None:
+        return compare_precisions_on_kitti(args)
     if args.compare_precisions:
         return compare_precisions(args)
     results = experiment(args, args.precision)
@@ -112,6 +122,57 @@ def per_cycle_losses(args: argparse.Namespace, precision: str, cycles: int = 5) 
         if result.adapted:
             return [result.first_loss, result.losses["loss"]]
     raise RuntimeError("no triplet in the first 12 frames")
+
+
+def compare_precisions_on_kitti(args: argparse.Namespace) -> int:
+    """The three modes on a real KITTI odometry excerpt (10 Hz nominal, speed from the
+    ground-truth poses), in fp32 and bf16: t_err / r_err over 10–40 m segments."""
+    import warnings
+
+    from covio.data.frame import FrameList
+    from covio.data.sources import open_source
+    from covio.online import Learner, OnlineConfig, loss_config_for
+    from covio.pretrained import load_shipped
+    from covio.runs import run_learner_on
+
+    source = load_shipped()
+    cfg = source.config
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # speed from the ground-truth poses: said above
+        opened = open_source(
+            args.kitti_excerpt,
+            height=cfg.height,
+            width=cfg.width,
+            nominal_rate_hz=10,
+            speed_from_poses=True,
+        )
+    (sequence,) = opened if isinstance(opened, list) else [opened]
+    frames = FrameList([sequence[i] for i in range(len(sequence))], "kitti_excerpt")
+    modes = {"only-source": {"adapt": False}, "no-replay": {"batch_size": 1}, "covio": {}}
+    lengths = (10.0, 20.0, 30.0, 40.0)
+    table: dict[str, dict[str, list[float] | None]] = {}
+    for precision in ("fp32", "bf16"):
+        table[precision] = {}
+        for mode, settings in modes.items():
+            config = OnlineConfig(loss=loss_config_for(cfg), precision=precision, **settings)
+            learner = Learner(source.__class__(cfg).to("cpu"), config, device="cpu")
+            learner.nets.load_state_dict(source.state_dict())
+            errors = run_learner_on(learner, frames, "kitti_excerpt").errors(lengths)
+            table[precision][mode] = (
+                None if errors is None else [errors.t_err_percent, errors.r_err_deg_per_100m]
+            )
+            print(precision, mode, table[precision][mode], flush=True)
+    results = {
+        "source": str(args.kitti_excerpt),
+        "frames": len(frames),
+        "lengths_m": list(lengths),
+        "units": "[t_err %, r_err deg/100 m]",
+        "table": table,
+    }
+    out = args.out.with_name("online_learning_precision_kitti.json")
+    atomic_write_text(out, json.dumps(results, indent=2) + "\n")
+    print(json.dumps(results, indent=2))
+    return 0
 
 
 def compare_precisions(args: argparse.Namespace) -> int:

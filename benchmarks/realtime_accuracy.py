@@ -57,6 +57,12 @@ def errors(gt: np.ndarray, poses: np.ndarray, stamps: np.ndarray) -> dict[str, f
     return {k: round(float(d[k]), 3) for k in ("t_err_percent", "r_err_deg_per_100m")}
 
 
+def ground_truth(frames: list[Frame]) -> tuple[np.ndarray, np.ndarray]:
+    """``(N, 4, 4)`` ground-truth poses and ``(N,)`` timestamps of ``frames``."""
+    gt = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
+    return gt, np.array([f.timestamp_s for f in frames])
+
+
 def percentiles_ms(seconds: list[float]) -> dict[str, float]:
     values = 1e3 * np.asarray(seconds)
     return {
@@ -103,8 +109,7 @@ def asynchronous_run(
     name: str,
     threads: int,
 ) -> dict[str, object]:
-    gt = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
-    stamps = np.array([f.timestamp_s for f in frames])
+    gt, stamps = ground_truth(frames)
     settings = LearnerSettings(
         online=online, publish_every=1, num_threads=threads, sequence_name=name
     )
@@ -139,8 +144,7 @@ def run_domain(
     repeats: int,
     threads: int,
 ) -> dict[str, object]:
-    gt = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
-    stamps = np.array([f.timestamp_s for f in frames])
+    gt, stamps = ground_truth(frames)
     out: dict[str, object] = {"frames": len(frames), "rate_hz": rate_hz}
 
     # Only-source: the predictor alone at the camera rate.

@@ -18,7 +18,6 @@ from covio.accel import (
     grad_scaler,
     resolve_device,
     set_memory_format,
-    to_memory_format,
 )
 from covio.models.bundle import ModelConfig, Networks
 from covio.models.checkpoint import save_checkpoint
@@ -28,12 +27,7 @@ from covio.synth import SyntheticSequence
 NO_CUDA = not torch.cuda.is_available()
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_resolve_device() -> None:
@@ -81,12 +75,6 @@ def test_autocast_runs_convolutions_in_the_precision_only_inside() -> None:
 
 
 def test_memory_format_changes_strides_not_values() -> None:
-    x = torch.rand(2, 3, 5, 7)
-    y = to_memory_format(x, True)
-    assert y.is_contiguous(memory_format=torch.channels_last) and torch.equal(x, y)
-    assert to_memory_format(x, False) is x
-    flat = torch.rand(4, 5)
-    assert to_memory_format(flat, True) is flat
     nets = Networks(ModelConfig(height=64, width=64))
     reference = copy.deepcopy(nets).eval()
     set_memory_format(nets, True).eval()

@@ -11,9 +11,9 @@
   see :func:`covio.losses.self_supervised_loss`), pose composition and trajectories (float64),
   the replay buffer's features, and the optimiser with its master weights (the parameters
   themselves stay float32; autocast casts per operation).
-* **Memory format** (:func:`to_memory_format`): channels-last (NHWC) for the networks and their
-  4-D inputs, faster for the CPU's oneDNN convolutions in both precisions (measured in
-  ``benchmarks/online.py``).
+* **Memory format** (:func:`set_memory_format`): channels-last (NHWC) for the networks (an
+  encoder so converted converts its input too), faster for the CPU's oneDNN convolutions in
+  both precisions (measured in ``benchmarks/online.py``).
 * **Allocator** (:func:`tune_allocator`): glibc returns every freed block above 32 MB to the
   operating system and faults it in again on the next allocation; the loss's full-resolution
   tensors are that large, and a 640×192 update step spent a third of its time in the kernel
@@ -29,17 +29,17 @@ from collections.abc import Iterator
 from typing import Literal, TypeVar, get_args
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
 __all__ = [
     "PRECISIONS",
     "Precision",
     "autocast",
     "check_precision",
+    "check_precision_name",
     "grad_scaler",
     "resolve_device",
     "set_memory_format",
-    "to_memory_format",
     "tune_allocator",
 ]
 
@@ -78,10 +78,15 @@ def resolve_device(spec: str | torch.device | None = "auto") -> torch.device:
     return device
 
 
-def check_precision(precision: str, device: torch.device | str) -> None:
-    """Raise ``ValueError`` unless ``precision`` can run on ``device`` (``fp16`` needs CUDA)."""
+def check_precision_name(precision: str) -> None:
+    """Raise ``ValueError`` unless ``precision`` is one of :data:`PRECISIONS`."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision: expected one of {', '.join(PRECISIONS)}, got {precision!r}")
+
+
+def check_precision(precision: str, device: torch.device | str) -> None:
+    """Raise ``ValueError`` unless ``precision`` can run on ``device`` (``fp16`` needs CUDA)."""
+    check_precision_name(precision)
     device = torch.device(device)
     if precision == "fp16" and device.type != "cuda":
         raise ValueError(
@@ -114,14 +119,6 @@ def grad_scaler(precision: str, device: torch.device | str) -> torch.amp.GradSca
     if precision != "fp16":
         return None
     return torch.amp.GradScaler(torch.device(device).type)
-
-
-def to_memory_format(value: Tensor, channels_last: bool) -> Tensor:
-    """A 4-D tensor in channels-last memory order when ``channels_last`` (same values, other
-    strides); anything else unchanged."""
-    if channels_last and value.ndim == 4:
-        return value.contiguous(memory_format=torch.channels_last)
-    return value
 
 
 ModuleT = TypeVar("ModuleT", bound=nn.Module)

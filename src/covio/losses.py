@@ -142,13 +142,8 @@ def ssim_dissimilarity(x: Tensor, y: Tensor, *, fused: bool = True) -> Tensor:
     _check("x", x, "(N, C, H, W)", x.ndim == 4)
     _check("y", y, str(tuple(x.shape)), y.shape == x.shape)
     box = box_mean3 if fused else _box_mean3_pooling
-    mu_x, mu_y = box(x), box(y)
-    xx, yy, xy = box(x * x), box(y * y), box(x * y)
-    mu_xy = mu_x * mu_y
-    mu_x2, mu_y2 = mu_x * mu_x, mu_y * mu_y
-    numerator = (2 * mu_xy + SSIM_C1) * (2 * (xy - mu_xy) + SSIM_C2)
-    denominator = (mu_x2 + mu_y2 + SSIM_C1) * ((xx - mu_x2) + (yy - mu_y2) + SSIM_C2)
-    return torch.clamp((1 - numerator / denominator) / 2, 0, 1)
+    a, b, c, d = _ssim_terms(box(x), box(x * x), box(x * y), box(y), box(y * y))
+    return torch.clamp((1 - (a * b) / (c * d)) / 2, 0, 1)
 
 
 def reprojection_loss(

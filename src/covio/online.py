@@ -64,10 +64,10 @@ import torch
 from torch import Tensor, nn
 
 from covio.accel import (
-    PRECISIONS,
     Precision,
     autocast,
     check_precision,
+    check_precision_name,
     grad_scaler,
     resolve_device,
     set_memory_format,
@@ -162,10 +162,7 @@ class OnlineConfig:
             )
         if self.micro_batch_size is not None and self.micro_batch_size < 1:
             raise ValueError(f"micro_batch_size must be >= 1, got {self.micro_batch_size}")
-        if self.precision not in PRECISIONS:
-            raise ValueError(
-                f"precision: expected one of {', '.join(PRECISIONS)}, got {self.precision!r}"
-            )
+        check_precision_name(self.precision)
 
     @property
     def uses_replay(self) -> bool:

@@ -33,10 +33,10 @@ import torch.distributed as dist
 from torch import Tensor, nn
 
 from covio.accel import (
-    PRECISIONS,
     Precision,
     autocast,
     check_precision,
+    check_precision_name,
     grad_scaler,
     resolve_device,
     set_memory_format,
@@ -118,10 +118,7 @@ class PretrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
 
     def __post_init__(self) -> None:
-        if self.precision not in PRECISIONS:
-            raise ValueError(
-                f"precision: expected one of {', '.join(PRECISIONS)}, got {self.precision!r}"
-            )
+        check_precision_name(self.precision)
 
     def model_config(self) -> ModelConfig:
         return ModelConfig(
