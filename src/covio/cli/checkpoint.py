@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from covio.models.checkpoint import (
     FORMATS,
-    CheckpointError,
     detect_format,
     load_checkpoint,
     parameter_counts,
@@ -35,24 +33,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run_convert(args: argparse.Namespace) -> int:
-    try:
-        nets = load_checkpoint(args.src)
-        kwargs = {"half": True} if args.half and args.to == "covio" else {}
-        save_as(nets, args.out, args.to, **kwargs)
-    except CheckpointError as exc:
-        print(f"covio checkpoint convert: error: {exc}", file=sys.stderr)
-        return 1
+    nets = load_checkpoint(args.src)
+    kwargs = {"half": True} if args.half and args.to == "covio" else {}
+    save_as(nets, args.out, args.to, **kwargs)
     print(f"{args.src} ({detect_format(args.src)}) -> {args.out} ({args.to})")
     return 0
 
 
 def run_info(args: argparse.Namespace) -> int:
-    try:
-        fmt = detect_format(args.path)
-        nets = load_checkpoint(args.path)
-    except CheckpointError as exc:
-        print(f"covio checkpoint info: error: {exc}", file=sys.stderr)
-        return 1
+    fmt = detect_format(args.path)
+    nets = load_checkpoint(args.path)
     cfg = nets.config
     counts = parameter_counts(nets)
     print(f"format:      {fmt}")

@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+from covio.errors import OptionError
 from covio.evaluation import EvaluationError
 from covio.evaluation.formats import FORMATS
 from covio.evaluation.kitti import (
@@ -75,19 +76,15 @@ def _lengths(text: str) -> tuple[float, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        if args.run_dir is not None:
-            if args.gt is not None or args.est is not None:
-                raise EvaluationError("give either RUN_DIR or --gt and --est, not both")
-            results = _evaluate_run_dir(args)
-        else:
-            if args.gt is None or args.est is None:
-                raise EvaluationError("give --gt and --est (or a run directory)")
-            gt, est = load_pair(args.gt, args.est, args.format, args.max_time_diff)
-            results = {args.est.stem: _evaluate(gt, est, args.est.stem, args)}
-    except EvaluationError as exc:
-        print(f"covio {args.command}: error: {exc}", file=sys.stderr)
-        return 1
+    if args.run_dir is not None:
+        if args.gt is not None or args.est is not None:
+            raise OptionError("give either RUN_DIR or --gt and --est, not both")
+        results = _evaluate_run_dir(args)
+    else:
+        if args.gt is None or args.est is None:
+            raise OptionError("give --gt and --est (or a run directory)")
+        gt, est = load_pair(args.gt, args.est, args.format, args.max_time_diff)
+        results = {args.est.stem: _evaluate(gt, est, args.est.stem, args)}
     output = _to_json(results)
     if args.out is not None:
         atomic_write_text(args.out, json.dumps(output, indent=2) + "\n")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +14,7 @@ from covio.batch import image_to_tensor
 from covio.cli.options import add_device_options, resolve_device_option
 from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write, atomic_write_text
-from covio.models.checkpoint import CheckpointError, load_checkpoint
+from covio.models.checkpoint import load_checkpoint
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -60,16 +59,8 @@ def _colourise(disp: np.ndarray) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        device = resolve_device_option(args)
-    except ValueError as exc:
-        print(f"covio infer: error: {exc}", file=sys.stderr)
-        return 2
-    try:
-        nets = load_checkpoint(args.checkpoint)
-    except CheckpointError as exc:
-        print(f"covio infer: error: {exc}", file=sys.stderr)
-        return 1
+    device = resolve_device_option(args)
+    nets = load_checkpoint(args.checkpoint)
     nets = set_memory_format(nets.to(device).eval(), True)
     cfg = nets.config
     out: Path = args.out

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from covio.accel import PRECISIONS
+from covio.errors import OptionError
 
 DEVICE_HELP = "auto (CUDA when present, else CPU), cpu, cuda or cuda:N (default: auto)"
 PRECISION_HELP = (
@@ -22,9 +23,14 @@ def add_device_options(parser: argparse.ArgumentParser, what: str = "the network
 
 def resolve_device_option(args: argparse.Namespace, name: str = "device") -> str:
     """The device option resolved (``auto`` → ``cuda``/``cpu``), checked against the
-    precision; raises ``ValueError`` with a message for the user."""
+    precision; raises :class:`~covio.errors.OptionError` (a ``ValueError``) naming the option."""
     from covio.accel import check_precision, resolve_device
 
-    device = resolve_device(getattr(args, name))
-    check_precision(args.precision, device)
+    try:
+        device = resolve_device(getattr(args, name))
+        check_precision(args.precision, device)
+    except OptionError:
+        raise
+    except ValueError as exc:
+        raise OptionError(f"--{name.replace('_', '-')}/--precision: {exc}") from None
     return str(device)

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from covio.evaluation import EvaluationError
@@ -45,10 +44,6 @@ def _lengths(text: str) -> tuple[float, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    try:
-        path = render_report(args.run_dir, args.out, lengths_m=args.lengths, alignment=args.align)
-    except EvaluationError as exc:
-        print(f"covio report: error: {exc}", file=sys.stderr)
-        return 1
+    path = render_report(args.run_dir, args.out, lengths_m=args.lengths, alignment=args.align)
     print(path)
     return 0

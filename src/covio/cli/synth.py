@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from covio.errors import OptionError
 from covio.synth import SyntheticSequence, list_domains, load_domain
 
 
@@ -40,11 +41,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name:14s} {cfg.description}")
         return 0
     if args.out is None:
-        raise SystemExit("covio synth: error: --out is required (or use --list)")
-    try:
-        seq = SyntheticSequence(args.domain, args.frames, args.height, args.width, args.seed)
-    except ValueError as exc:
-        raise SystemExit(f"covio synth: error: {exc}") from None
+        raise OptionError("--out is required (or use --list)")
+    seq = SyntheticSequence(args.domain, args.frames, args.height, args.width, args.seed)
     from covio.synth.export import write_synthetic
 
     seq_dir = write_synthetic(seq, args.out, args.sequence_id, progress=not args.no_progress)

@@ -27,12 +27,14 @@ from typing import overload
 
 import numpy as np
 
+from covio.errors import CovioError
+
 __all__ = ["DataError", "Frame", "FrameList", "Imu", "Sequence", "validate_intrinsics"]
 
 ROTATION_TOLERANCE = 1e-3
 
 
-class DataError(ValueError):
+class DataError(CovioError, ValueError):
     """Bad input data. Carries the source (sequence name or file), frame index and field."""
 
     def __init__(

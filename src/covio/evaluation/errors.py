@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from covio.errors import CovioError
+
 __all__ = ["EvaluationError"]
 
 
-class EvaluationError(ValueError):
+class EvaluationError(CovioError, ValueError):
     """Bad input to an evaluation: a malformed trajectory file, mismatched lengths, no segment.
 
     ``source`` names the file (or sequence) and ``line`` the 1-based line number where known;

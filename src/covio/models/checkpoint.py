@@ -39,6 +39,7 @@ from typing import Any, Literal
 import torch
 from torch import Tensor
 
+from covio.errors import CovioError
 from covio.io import atomic_write_bytes, atomic_write_text
 from covio.models.bundle import ModelConfig, Networks
 
@@ -72,7 +73,7 @@ _POSE_NAMES = ("squeeze", "pose_0", "pose_1", "pose_2")
 StateDicts = dict[str, dict[str, Tensor]]
 
 
-class CheckpointError(ValueError):
+class CheckpointError(CovioError, ValueError):
     """A checkpoint that cannot be read: names the path and every offending key."""
 
 
