@@ -3,6 +3,7 @@
 from covio.data.frame import DataError, Frame, FrameList, Imu, Sequence, validate_intrinsics
 from covio.data.gating import DistanceGate, GateDecision, gate_sequence, imu_distance_m
 from covio.data.imu import ImuStream, read_imu_csv, split_imu_by_frames, write_imu_csv
+from covio.data.iterate import iter_frames
 from covio.data.kitti import KittiSequence, write_kitti_sequence
 from covio.data.resize import crop_frame, crop_intrinsics, resize_frame, scale_intrinsics
 from covio.data.sources import FORMATS, describe, detect_format, open_source
@@ -33,6 +34,7 @@ __all__ = [
     "detect_format",
     "gate_sequence",
     "imu_distance_m",
+    "iter_frames",
     "open_source",
     "read_imu_csv",
     "resize_frame",
