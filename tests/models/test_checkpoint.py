@@ -154,3 +154,31 @@ def test_covio_format_round_trip_and_half(tmp_path: Path) -> None:
 def test_unknown_folder_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(CheckpointError, match="CL-SLAM"):
         detect_format(tmp_path)
+
+
+def test_a_missing_path_is_named(tmp_path: Path) -> None:
+    missing = tmp_path / "nonexistent"
+    with pytest.raises(CheckpointError, match="nonexistent: no such checkpoint"):
+        load_checkpoint(missing)
+
+
+def test_covz_file_and_the_shipped_name(tmp_path: Path) -> None:
+    from covio.pretrained import load_shipped, save_covz
+
+    nets = Networks(ModelConfig(height=HEIGHT, width=WIDTH))
+    path = save_covz(nets, tmp_path / "model.covz", preset=None)
+    assert detect_format(path) == "covz"
+    loaded = load_checkpoint(path)
+    assert (loaded.config.height, loaded.config.width) == (HEIGHT, WIDTH)
+    for key, value in nets.state_dict().items():  # float16 storage
+        torch.testing.assert_close(loaded.state_dict()[key], value, atol=2e-3, rtol=1e-3)
+    assert detect_format("shipped") == "shipped"
+    shipped = load_checkpoint("shipped")
+    assert shipped.config == load_shipped().config
+
+
+def test_a_broken_covz_file_is_a_checkpoint_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.covz"
+    bad.write_bytes(b"not a covz file")
+    with pytest.raises(CheckpointError, match=r"bad\.covz"):
+        load_checkpoint(bad)

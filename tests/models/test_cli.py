@@ -56,7 +56,10 @@ def test_convert_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     assert _run(checkpoint_cli, ["checkpoint", "info", str(tmp_path / "cl")]) == 0
     out = capsys.readouterr().out
     assert "format:      clslam" in out and "96x64" in out and "resnet18" in out
-    assert _run(checkpoint_cli, ["checkpoint", "info", str(tmp_path)]) == 1
+    from covio.cli import main
+
+    assert main(["checkpoint", "info", str(tmp_path)]) == 1  # the error is reported by main
+    assert "covio checkpoint info: error: " in capsys.readouterr().err
 
 
 def test_infer_writes_depth_and_pose(tmp_path: Path) -> None:

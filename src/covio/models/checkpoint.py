@@ -49,6 +49,7 @@ __all__ = [
     "detect_format",
     "export_clslam",
     "export_monodepth2",
+    "is_shipped_name",
     "load_checkpoint",
     "networks_from_state_dicts",
     "parameter_counts",
@@ -56,8 +57,10 @@ __all__ = [
     "save_checkpoint",
 ]
 
-Format = Literal["covio", "clslam", "monodepth2"]
-FORMATS: tuple[str, ...] = ("covio", "clslam", "monodepth2")
+Format = Literal["covio", "clslam", "monodepth2", "covz", "shipped"]
+FORMATS: tuple[str, ...] = ("covio", "clslam", "monodepth2")  # the formats save_as writes
+SHIPPED_NAME = "shipped"  # load_checkpoint's name for the model shipped with covio
+COVZ_SUFFIX = ".covz"  # covio.pretrained's compact file
 FORMAT_VERSION = 1
 CONFIG_FILE = "covio.json"
 CLSLAM_FILES = {p: f"{p}.pth" for p in Networks.PARTS}
@@ -79,10 +82,21 @@ class CheckpointError(CovioError, ValueError):
 
 # ---------------------------------------------------------------- format detection
 def detect_format(path: str | Path) -> Format:
-    """``"covio"``, ``"clslam"`` or ``"monodepth2"`` from the files in directory ``path``."""
+    """``"covio"``, ``"clslam"`` or ``"monodepth2"`` from the files in directory ``path``;
+    ``"covz"`` for a ``.covz`` file, ``"shipped"`` for the name ``shipped`` (when no such path
+    exists). :class:`CheckpointError` naming ``path`` when it is none of those."""
+    if is_shipped_name(path):
+        return "shipped"
     path = Path(path)
+    if not path.exists():
+        raise CheckpointError(
+            f"{path}: no such checkpoint (expected a checkpoint directory, a .covz file or "
+            f"'{SHIPPED_NAME}')"
+        )
+    if path.is_file() and path.suffix == COVZ_SUFFIX:
+        return "covz"
     if not path.is_dir():
-        raise CheckpointError(f"{path}: not a checkpoint directory")
+        raise CheckpointError(f"{path}: not a checkpoint directory (nor a {COVZ_SUFFIX} file)")
     if (path / CONFIG_FILE).is_file():
         return "covio"
     if all((path / f).is_file() for f in CLSLAM_FILES.values()):
@@ -257,14 +271,24 @@ def _load_folder(path: Path, fmt: Format) -> Networks:
 
 
 # ---------------------------------------------------------------- public API
-def load_checkpoint(path: str | Path) -> Networks:
-    """Load any supported checkpoint directory (format detected) as :class:`Networks`.
+def is_shipped_name(path: str | Path) -> bool:
+    """Whether ``path`` is the name ``shipped`` (and no file or folder of that name exists)."""
+    return str(path) == SHIPPED_NAME and not Path(path).exists()
 
-    The networks are returned in eval mode on the CPU; ``nets.config`` holds the architecture,
-    resolution and depth range.
+
+def load_checkpoint(path: str | Path) -> Networks:
+    """Load a checkpoint (format detected) as :class:`Networks`.
+
+    ``path``: a covio checkpoint directory, a CL-SLAM or Monodepth2 weights folder, a ``.covz``
+    file (:mod:`covio.pretrained`) or the name ``shipped`` (the model shipped with covio; a
+    file or folder called ``shipped`` in the working directory takes precedence). The networks
+    are returned in eval mode on the CPU; ``nets.config`` holds the architecture, resolution
+    and depth range. Raises :class:`CheckpointError` naming the path when it cannot be read.
     """
-    path = Path(path)
     fmt = detect_format(path)
+    if fmt in ("covz", "shipped"):
+        return _load_covz(path, fmt)
+    path = Path(path)
     if fmt == "covio":
         meta = _read_covio_meta(path)
         weights = path / meta["weights"]
@@ -279,6 +303,17 @@ def load_checkpoint(path: str | Path) -> Networks:
     else:
         nets = _load_folder(path, fmt)
     return nets.eval()
+
+
+def _load_covz(path: str | Path, fmt: Format) -> Networks:
+    from covio import pretrained  # imports this module: loaded on first use
+
+    try:
+        return pretrained.load_shipped() if fmt == "shipped" else pretrained.load_covz(path)
+    except CheckpointError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError) as exc:  # lzma, struct, json, numpy
+        raise CheckpointError(f"{path}: cannot read ({type(exc).__name__}: {exc})") from None
 
 
 def _read_covio_meta(path: Path) -> dict[str, Any]:
