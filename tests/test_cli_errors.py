@@ -127,3 +127,39 @@ def test_checkpoint_info_of_a_covz_file_and_the_shipped_model(tmp_path: Path) ->
     result = covio("checkpoint", "info", "shipped", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     assert "format:      shipped" in result.stdout and "192x64" in result.stdout
+
+
+@pytest.fixture(scope="module")
+def truncated_kitti(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 5-frame KITTI-layout dataset (sequence 00) whose frame 2 is a truncated PNG."""
+    from covio.data import write_kitti_sequence
+    from covio.synth import SyntheticSequence
+
+    root = tmp_path_factory.mktemp("kitti")
+    synthetic = SyntheticSequence("night_city", frames=5, height=64, width=96, seed=3)
+    seq_dir = write_kitti_sequence(synthetic, root, "00", imu=synthetic.imu_stream)
+    png = seq_dir / "image_2" / "000002.png"
+    png.write_bytes(png.read_bytes()[:200])  # the header reads, the pixels do not
+    return root
+
+
+def test_data_check_stops_at_a_truncated_png(truncated_kitti: Path) -> None:
+    result = covio("data", "check", str(truncated_kitti))
+    assert_user_error(result, "data check", "000002.png", "frame 2", "unreadable image")
+
+
+def test_data_check_skips_a_truncated_png_with_skip_bad_frames(truncated_kitti: Path) -> None:
+    result = covio("data", "check", str(truncated_kitti), "--skip-bad-frames")
+    assert result.returncode == 0, result.stderr
+    assert "4 frames decoded, 1 skipped" in result.stdout
+    assert "000002.png" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_infer_on_a_truncated_png(truncated_kitti: Path, tmp_path: Path) -> None:
+    from covio.models import ModelConfig, Networks
+    from covio.models.checkpoint import save_checkpoint
+
+    ckpt = save_checkpoint(Networks(ModelConfig(height=64, width=96)), tmp_path / "ckpt")
+    png = truncated_kitti / "sequences" / "00" / "image_2" / "000002.png"
+    result = covio("infer", "--checkpoint", str(ckpt), str(png), "--out", str(tmp_path / "out"))
+    assert_user_error(result, "infer", "000002.png", "unreadable image")

@@ -1,6 +1,7 @@
 """``covio data``: inspect datasets and recordings, and prepare KITTI's OXTS.
 
 covio data info PATH [--format F] [--json] [source options]
+covio data check PATH [--format F] [source options]   (decode every frame)
 covio data copy-oxts --raw KITTI_RAW --odometry KITTI_ODOMETRY [--sequences 00 04 ...]
 """
 
@@ -8,9 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from covio.data.frame import DataError
+from covio.data.iterate import iter_frames
 from covio.data.sources import FORMATS, describe, detect_format, open_source
 
 
@@ -26,6 +29,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info.add_argument("--json", action="store_true", help="print JSON instead of text")
     add_source_options(info)
     info.set_defaults(func=run_info)
+
+    check = commands.add_parser(
+        "check",
+        help="decode every frame of a dataset (finds truncated or unreadable images)",
+        description=(
+            "Load every frame of every sequence, as a run would. Without --skip-bad-frames the "
+            "first bad frame is an error naming the file and the frame (exit 1); with it, bad "
+            "frames are listed on stderr and counted (exit 0)."
+        ),
+    )
+    check.add_argument("path", help="dataset root, sequence folder or bag")
+    check.add_argument("--format", choices=FORMATS, help="default: detected from the layout")
+    add_source_options(check)
+    check.set_defaults(func=run_check)
 
     copy = commands.add_parser(
         "copy-oxts", help="copy KITTI raw OXTS next to the odometry sequences (sequences/NN/oxts)"
@@ -140,6 +157,20 @@ def run_info(args: argparse.Namespace) -> int:
     if "error" in report:
         print(f"  cannot be read as it is: {report['error']}")
     return status
+
+
+def run_check(args: argparse.Namespace) -> int:
+    fmt = args.format or detect_format(args.path)
+    opened = open_source(args.path, fmt, **source_options(args, fmt))
+    for sequence in opened if isinstance(opened, list) else [opened]:
+        skipped: list[tuple[int, str]] = []
+        decoded = sum(
+            1 for _ in iter_frames(sequence, skip_bad_frames=args.skip_bad_frames, skipped=skipped)
+        )
+        for _, message in skipped:
+            print(f"covio data check: skipped {message}", file=sys.stderr)
+        print(f"{sequence.name}: {decoded} frames decoded, {len(skipped)} skipped")
+    return 0
 
 
 def run_copy_oxts(args: argparse.Namespace) -> int:

@@ -12,6 +12,7 @@ from PIL import Image
 from covio.accel import autocast, set_memory_format
 from covio.batch import image_to_tensor
 from covio.cli.options import add_device_options, resolve_device_option
+from covio.data._common import load_rgb
 from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write, atomic_write_text
 from covio.models.checkpoint import load_checkpoint
@@ -38,8 +39,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _load_image(path: Path, width: int, height: int) -> torch.Tensor:
-    with Image.open(path) as img:
-        rgb = img.convert("RGB").resize((width, height), Image.Resampling.BILINEAR)
+    """``(1, 3, height, width)`` in [0, 1]; :class:`DataError` naming the file when it is
+    missing or cannot be decoded (a truncated PNG)."""
+    rgb = Image.fromarray(load_rgb(path)).resize((width, height), Image.Resampling.BILINEAR)
     return image_to_tensor(np.asarray(rgb))[None]
 
 
