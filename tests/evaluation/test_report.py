@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import re
 from pathlib import Path
@@ -10,8 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from covio.cli import evaluate as evaluate_cli
-from covio.cli import report as report_cli
+from covio.cli import main
 from covio.evaluation import (
     EvaluationError,
     Similarity,
@@ -26,13 +24,8 @@ from .conftest import wiggly
 
 
 def covio(*argv: str) -> int:
-    """Run our subcommands the way `covio` does, without needing the other subcommands."""
-    parser = argparse.ArgumentParser(prog="covio")
-    subparsers = parser.add_subparsers(dest="command")
-    evaluate_cli.register(subparsers)
-    report_cli.register(subparsers)
-    args = parser.parse_args(list(argv))
-    return int(args.func(args))
+    """Run a command as `covio` does (errors reported by :func:`covio.cli.main`)."""
+    return main(list(argv))
 
 
 @pytest.fixture
@@ -142,3 +135,45 @@ def test_run_sequence_with_both_formats_reads_kitti(tmp_path) -> None:
     (seq / "gt_kitti.txt").unlink()
     (found,) = find_run_sequences(tmp_path)
     assert found.format == "tum"
+
+
+@pytest.fixture
+def short_run(tmp_path: Path) -> Path:
+    """A run made with --lengths 10,20,30,40,50: 60 frames of about 1 m, no 100 m segment."""
+    run = tmp_path / "short_run"
+    gt = wiggly(60)
+    est = Trajectory(Similarity(np.eye(3), np.zeros(3), 1.03).apply_to_poses(gt.poses))
+    lengths = [10.0, 20.0, 30.0, 40.0, 50.0]
+    write_run_sequence(run, "00_night", est, gt, metrics={"frames": 60, "lengths_m": lengths})
+    write_run_sequence(run, "01_day", est, gt)  # no metrics.json: run.json's lengths
+    (run / "run.json").write_text(json.dumps({"lengths_m": lengths}))
+    return run
+
+
+def test_report_uses_the_runs_own_segment_lengths(short_run: Path) -> None:
+    assert covio("report", str(short_run)) == 0
+    page = (short_run / "report.html").read_text()
+    assert "segments of 10, 20, 30, 40, 50 m" in page
+    assert "no segment" not in page
+    # an explicit option still wins
+    assert covio("report", str(short_run), "--lengths", "100,200") == 0
+    assert "no segment" in (short_run / "report.html").read_text()
+
+
+def test_evaluate_run_dir_uses_the_runs_own_segment_lengths(
+    short_run: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert covio("evaluate", str(short_run), "--json") == 0
+    output = json.loads(capsys.readouterr().out)
+    for name in ("00_night", "01_day"):
+        assert output["sequences"][name]["kitti"]["lengths_m"] == [10, 20, 30, 40, 50]
+    assert output["t_err_percent"] == pytest.approx(3.0, abs=0.5)
+    assert covio("evaluate", str(short_run), "--lengths", "100") == 1
+    assert "no segment" in capsys.readouterr().err
+
+
+def test_bad_recorded_lengths_name_the_file(short_run: Path, capsys) -> None:
+    (short_run / "run.json").write_text(json.dumps({"lengths_m": "ten"}))
+    assert covio("evaluate", str(short_run)) == 1
+    err = capsys.readouterr().err
+    assert "run.json" in err and "lengths_m" in err

@@ -14,13 +14,14 @@ from pathlib import Path
 from covio.errors import OptionError
 from covio.evaluation import EvaluationError
 from covio.evaluation.formats import FORMATS
-from covio.evaluation.kitti import (
-    DEFAULT_LENGTHS_M,
-    KittiEvaluation,
-    SegmentErrors,
-    parse_lengths,
+from covio.evaluation.kitti import DEFAULT_LENGTHS_M, KittiEvaluation, parse_lengths
+from covio.evaluation.metrics import (
+    TrajectoryMetrics,
+    evaluate_run,
+    evaluate_trajectory,
+    load_pair,
+    pool_kitti,
 )
-from covio.evaluation.metrics import TrajectoryMetrics, evaluate_trajectory, load_pair
 from covio.evaluation.rundir import find_run_sequences
 from covio.evaluation.trajectory import ALIGNMENTS, Trajectory
 from covio.io import atomic_write_text
@@ -44,8 +45,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--lengths",
         type=_lengths,
-        default=DEFAULT_LENGTHS_M,
-        help="comma-separated segment lengths in metres (default 100,200,...,800)",
+        default=None,
+        help="comma-separated KITTI segment lengths in metres (default: for a run directory "
+        "the lengths the run recorded, else 100,200,...,800)",
     )
     parser.add_argument(
         "--align", choices=ALIGNMENTS, default="se3", help="alignment before ATE (default se3)"
@@ -102,7 +104,7 @@ def _evaluate(
         gt,
         est,
         sequence=name,
-        lengths_m=args.lengths,
+        lengths_m=DEFAULT_LENGTHS_M if args.lengths is None else args.lengths,
         alignment=args.align,
         rpe_delta_frames=args.delta,
         precision=args.precision,
@@ -110,24 +112,29 @@ def _evaluate(
 
 
 def _evaluate_run_dir(args: argparse.Namespace) -> dict[str, TrajectoryMetrics]:
-    results = {}
-    for sequence in find_run_sequences(args.run_dir):
+    sequences = find_run_sequences(args.run_dir)
+    for sequence in sequences:
         if sequence.ground_truth is None:
             print(
                 f"covio {args.command}: {sequence.name}: no ground truth, skipped", file=sys.stderr
             )
-            continue
-        gt, est = load_pair(sequence.ground_truth, sequence.estimate, sequence.format)
-        results[sequence.name] = _evaluate(gt, est, sequence.name, args)
+    results = evaluate_run(
+        sequences,
+        args.lengths,  # None: the lengths the run recorded
+        alignment=args.align,
+        precision=args.precision,
+        require_segments=True,
+        rpe_delta_frames=args.delta,
+    )
     if not results:
         raise EvaluationError("no sequence with a ground truth", source=args.run_dir)
     return results
 
 
 def _pooled(results: dict[str, TrajectoryMetrics]) -> KittiEvaluation:
-    evaluations = [m.kitti for m in results.values() if m.kitti is not None]
-    segments = SegmentErrors.concatenate([e.segments for e in evaluations])
-    return KittiEvaluation(segments, evaluations[0].lengths_m, evaluations[0].precision)
+    pooled = pool_kitti(results)
+    assert pooled is not None  # the CLI requires segments
+    return pooled
 
 
 def _to_json(results: dict[str, TrajectoryMetrics]) -> dict[str, object]:

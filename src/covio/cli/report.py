@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 
 from covio.evaluation import EvaluationError
-from covio.evaluation.kitti import DEFAULT_LENGTHS_M, parse_lengths
+from covio.evaluation.kitti import parse_lengths
 from covio.evaluation.report import render_report
 from covio.evaluation.trajectory import ALIGNMENTS
 
@@ -27,8 +27,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--lengths",
         type=_lengths,
-        default=DEFAULT_LENGTHS_M,
-        help="comma-separated KITTI segment lengths in metres (default 100,200,...,800)",
+        default=None,
+        help="comma-separated KITTI segment lengths in metres (default: those the run "
+        "recorded in metrics.json / run.json, else 100,200,...,800)",
     )
     parser.add_argument(
         "--align", choices=ALIGNMENTS, default="se3", help="alignment before ATE (default se3)"

@@ -232,6 +232,8 @@ class TransferMatrix:
 
     def save(self, out_dir: str | Path, stem: str = "transfer") -> dict[str, Path]:
         """Write ``<stem>.md``, ``<stem>.json`` and the heat map ``<stem>.png`` (atomically)."""
+        # One way only (plots never import this module); here, so that the numbers load
+        # without matplotlib.
         from covio.evaluation.plots import save_figure, transfer_heatmap_figure
 
         out_dir = Path(out_dir)

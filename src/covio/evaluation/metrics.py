@@ -6,13 +6,20 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from covio.evaluation.errors import EvaluationError
 from covio.evaluation.formats import TrajectoryFormat, read_trajectory
-from covio.evaluation.kitti import DEFAULT_LENGTHS_M, KittiEvaluation, Precision, kitti_errors
+from covio.evaluation.kitti import (
+    DEFAULT_LENGTHS_M,
+    KittiEvaluation,
+    Precision,
+    SegmentErrors,
+    kitti_errors,
+)
+from covio.evaluation.rundir import RunSequence, recorded_lengths_m
 from covio.evaluation.trajectory import (
     AbsoluteTrajectoryError,
     Alignment,
@@ -25,7 +32,7 @@ from covio.evaluation.trajectory import (
     relative_pose_error,
 )
 
-__all__ = ["TrajectoryMetrics", "evaluate_trajectory", "load_pair"]
+__all__ = ["TrajectoryMetrics", "evaluate_run", "evaluate_trajectory", "load_pair", "pool_kitti"]
 
 
 @dataclass(frozen=True)
@@ -122,3 +129,50 @@ def evaluate_trajectory(
         ate=absolute_trajectory_error(gt, est, alignment),
         rpe=relative_pose_error(gt, aligned, rpe_delta_frames),
     )
+
+
+def evaluate_run(
+    sequences: Sequence[RunSequence],
+    lengths_m: Sequence[float] | None = None,
+    alignment: Alignment = "se3",
+    precision: Precision = "devkit",
+    require_segments: bool = False,
+    rpe_delta_frames: int = 1,
+) -> dict[str, TrajectoryMetrics]:
+    """Metrics of every sequence of a run directory that has a ground truth (the others are
+    left out), by sequence name.
+
+    ``lengths_m``: KITTI segment lengths in metres; ``None``: each sequence's own, as the run
+    recorded them (:func:`covio.evaluation.rundir.recorded_lengths_m`), else the devkit's
+    100..800 m.
+    """
+    results = {}
+    for sequence in sequences:
+        if sequence.ground_truth is None:
+            continue
+        lengths = lengths_m
+        if lengths is None:
+            lengths = recorded_lengths_m(sequence) or DEFAULT_LENGTHS_M
+        gt, est = load_pair(sequence.ground_truth, sequence.estimate, sequence.format)
+        results[sequence.name] = evaluate_trajectory(
+            gt,
+            est,
+            sequence=sequence.name,
+            lengths_m=lengths,
+            alignment=alignment,
+            rpe_delta_frames=rpe_delta_frames,
+            require_segments=require_segments,
+            precision=precision,
+        )
+    return results
+
+
+def pool_kitti(results: Mapping[str, TrajectoryMetrics]) -> KittiEvaluation | None:
+    """The devkit's pooled evaluation over every sequence that has segments (``None`` where
+    none has): the mean over all their segments, by length over the union of their lengths."""
+    evaluations = [m.kitti for m in results.values() if m.kitti is not None]
+    if not evaluations:
+        return None
+    segments = SegmentErrors.concatenate([e.segments for e in evaluations])
+    lengths = tuple(sorted({length for e in evaluations for length in e.lengths_m}))
+    return KittiEvaluation(segments, lengths, evaluations[0].precision)

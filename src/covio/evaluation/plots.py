@@ -10,7 +10,7 @@ from __future__ import annotations
 import io
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -22,12 +22,27 @@ from covio.evaluation.kitti import KittiEvaluation
 from covio.evaluation.trajectory import Trajectory
 from covio.io import atomic_write_bytes
 
-if TYPE_CHECKING:
-    from covio.evaluation.continual import TransferMatrix
+
+class TransferTable(Protocol):
+    """What :func:`transfer_heatmap_figure` draws (a
+    :class:`covio.evaluation.continual.TransferMatrix`; plots do not import the numbers'
+    module, which imports this one to save its figure)."""
+
+    sequences: tuple[str, ...]
+    t_err_percent: np.ndarray
+    r_err_deg_per_100m: np.ndarray
+
+    @property
+    def columns(self) -> tuple[str, ...]: ...
+
+    @property
+    def adapted_cells(self) -> tuple[tuple[int, int], ...]: ...
+
 
 __all__ = [
     "PLANES",
     "Plane",
+    "TransferTable",
     "errors_by_length_figure",
     "figure_png",
     "run_curves_figure",
@@ -139,7 +154,7 @@ def run_curves_figure(
     return figure
 
 
-def transfer_heatmap_figure(matrix: TransferMatrix) -> Figure:
+def transfer_heatmap_figure(matrix: TransferTable) -> Figure:
     """Heat maps of t_err (%) and r_err (deg/100 m) of a transfer matrix, values written in the
     cells, adaptation results outlined."""
     rows, columns = len(matrix.sequences), len(matrix.columns)

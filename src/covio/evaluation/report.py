@@ -29,14 +29,8 @@ import numpy as np
 from covio.evaluation.continual import TransferMatrix
 from covio.evaluation.errors import EvaluationError
 from covio.evaluation.formats import read_trajectory
-from covio.evaluation.kitti import (
-    DEFAULT_LENGTHS_M,
-    KittiEvaluation,
-    KittiSummary,
-    Precision,
-    SegmentErrors,
-)
-from covio.evaluation.metrics import TrajectoryMetrics, evaluate_trajectory, load_pair
+from covio.evaluation.kitti import DEFAULT_LENGTHS_M, KittiSummary, Precision
+from covio.evaluation.metrics import TrajectoryMetrics, evaluate_run, pool_kitti
 from covio.evaluation.plots import (
     Plane,
     errors_by_length_figure,
@@ -56,7 +50,7 @@ from covio.evaluation.rundir import (
 from covio.evaluation.trajectory import Alignment
 from covio.io import atomic_write_text
 
-__all__ = ["REPORT_FILE", "evaluate_run", "render_report"]
+__all__ = ["REPORT_FILE", "render_report"]
 
 REPORT_FILE = "report.html"
 
@@ -70,40 +64,6 @@ img { max-width: 100%; display: block; margin: 0.5em 0; }
 .note { color: #a40; }
 code { background: #f4f4f4; padding: 0 0.2em; }
 """
-
-
-def evaluate_run(
-    sequences: Sequence[RunSequence],
-    lengths_m: Sequence[float] = DEFAULT_LENGTHS_M,
-    alignment: Alignment = "se3",
-    precision: Precision = "devkit",
-    require_segments: bool = False,
-) -> dict[str, TrajectoryMetrics]:
-    """Metrics of every sequence of a run that has a ground truth."""
-    results = {}
-    for sequence in sequences:
-        if sequence.ground_truth is None:
-            continue
-        gt, est = load_pair(sequence.ground_truth, sequence.estimate, sequence.format)
-        results[sequence.name] = evaluate_trajectory(
-            gt,
-            est,
-            sequence=sequence.name,
-            lengths_m=lengths_m,
-            alignment=alignment,
-            require_segments=require_segments,
-            precision=precision,
-        )
-    return results
-
-
-def pooled(results: Mapping[str, TrajectoryMetrics]) -> KittiEvaluation | None:
-    """The devkit's pooled evaluation over every sequence that has segments."""
-    evaluations = [m.kitti for m in results.values() if m.kitti is not None]
-    if not evaluations:
-        return None
-    segments = SegmentErrors.concatenate([e.segments for e in evaluations])
-    return KittiEvaluation(segments, evaluations[0].lengths_m, evaluations[0].precision)
 
 
 def _image(png: bytes, alt: str) -> str:
@@ -179,7 +139,7 @@ def _summary_section(
                 f"{metrics.rpe.rotation_rmse_deg:.4f}",
             ]
         )
-    all_sequences = pooled(results)
+    all_sequences = pool_kitti(results)
     if all_sequences is not None and len(results) > 1:
         summary = all_sequences.overall
         rows.append(["<b>all (pooled)</b>", "", "", *_kitti_cells(summary, None), "", "", ""])
@@ -197,10 +157,8 @@ def _summary_section(
 
 
 def _lengths(results: Mapping[str, TrajectoryMetrics]) -> tuple[float, ...]:
-    for metrics in results.values():
-        if metrics.kitti is not None:
-            return metrics.kitti.lengths_m
-    return DEFAULT_LENGTHS_M
+    pooled = pool_kitti(results)
+    return pooled.lengths_m if pooled is not None else DEFAULT_LENGTHS_M
 
 
 def _sequence_section(sequence: RunSequence, metrics: TrajectoryMetrics | None) -> str:
@@ -265,11 +223,16 @@ def _transfer_section(path: Path) -> str:
 def render_report(
     run_dir: str | Path,
     out_path: str | Path | None = None,
-    lengths_m: Sequence[float] = DEFAULT_LENGTHS_M,
+    lengths_m: Sequence[float] | None = None,
     alignment: Alignment = "se3",
     precision: Precision = "devkit",
 ) -> Path:
-    """Write the HTML report of ``run_dir`` to ``out_path`` (default ``RUN_DIR/report.html``)."""
+    """Write the HTML report of ``run_dir`` to ``out_path`` (default ``RUN_DIR/report.html``).
+
+    ``lengths_m``: KITTI segment lengths in metres; ``None``: those the run recorded for each
+    sequence (see :func:`covio.evaluation.metrics.evaluate_run`). The numbers come from
+    :mod:`covio.evaluation.metrics`; this module only renders them.
+    """
     run_dir = Path(run_dir)
     sequences = find_run_sequences(run_dir)
     results = evaluate_run(sequences, lengths_m, alignment, precision)

@@ -4,14 +4,18 @@ A learner (``covio adapt``) writes, for each sequence it ran on, one folder::
 
     RUN_DIR/
       run.json                  optional: a JSON object describing the run (configuration,
-                                checkpoint, ...); shown as a table in the report
+                                checkpoint, ...); shown as a table in the report; its
+                                ``lengths_m`` (KITTI segment lengths, metres) is the run's
+                                default for the evaluation
       transfer.json             optional: a transfer matrix, as TransferMatrix.save writes it
       <sequence>/               one folder per sequence, any name (sorted by name)
         trajectory_kitti.txt    the estimate, KITTI format (or trajectory_tum.txt, TUM format)
         gt_kitti.txt            its ground truth, same format (gt_tum.txt); optional: without
                                 it the sequence is plotted but has no errors
         metrics.json            optional: a JSON object of further numbers recorded by the
-                                learner (e.g. {"fps": 12.5, "adaptation_steps": 600}); shown as is
+                                learner (e.g. {"fps": 12.5, "adaptation_steps": 600}); shown as is;
+                                its ``lengths_m`` are the segment lengths the learner evaluated
+                                the sequence with (they win over run.json's)
         log.csv                 optional: a per-frame log, comma-separated with a header line;
                                 column ``frame`` required, ``loss`` and ``buffer_size`` plotted,
                                 other numeric columns ignored
@@ -47,6 +51,7 @@ __all__ = [
     "ground_truth_file",
     "read_json_object",
     "read_log",
+    "recorded_lengths_m",
     "write_run_sequence",
 ]
 
@@ -125,6 +130,33 @@ def read_json_object(path: str | Path) -> dict[str, object]:
     if not isinstance(data, dict):
         raise EvaluationError(f"expected a JSON object, got {type(data).__name__}", source=path)
     return data
+
+
+def _lengths_in(path: Path) -> tuple[float, ...] | None:
+    data = read_json_object(path)
+    if "lengths_m" not in data or data["lengths_m"] is None:
+        return None
+    value = data["lengths_m"]
+    try:
+        lengths = tuple(float(x) for x in value)  # type: ignore[union-attr]
+    except (TypeError, ValueError):
+        raise EvaluationError(
+            f"lengths_m must be a list of numbers, got {value!r}", source=path
+        ) from None
+    if not lengths or any(not np.isfinite(x) or x <= 0 for x in lengths):
+        raise EvaluationError(f"lengths_m must be positive numbers, got {value!r}", source=path)
+    return lengths
+
+
+def recorded_lengths_m(sequence: RunSequence) -> tuple[float, ...] | None:
+    """The KITTI segment lengths (metres) the run used for ``sequence``: ``lengths_m`` of its
+    ``metrics.json``, else of the run's ``run.json``; ``None`` where neither records them."""
+    if sequence.metrics is not None:
+        lengths = _lengths_in(sequence.metrics)
+        if lengths is not None:
+            return lengths
+    run_file = sequence.directory.parent / RUN_FILE
+    return _lengths_in(run_file) if run_file.is_file() else None
 
 
 def read_log(path: str | Path) -> dict[str, np.ndarray]:
