@@ -163,3 +163,25 @@ def test_infer_on_a_truncated_png(truncated_kitti: Path, tmp_path: Path) -> None
     png = truncated_kitti / "sequences" / "00" / "image_2" / "000002.png"
     result = covio("infer", "--checkpoint", str(ckpt), str(png), "--out", str(tmp_path / "out"))
     assert_user_error(result, "infer", "000002.png", "unreadable image")
+
+
+def test_old_spellings_are_hidden_aliases(capsys: pytest.CaptureFixture[str]) -> None:
+    from covio.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(
+        ["evaluate", "--pred", "e.txt", "--gt", "g.txt", "--format", "tum", "--out", "m.json"]
+    )
+    assert (str(args.est), args.trajectory_format, str(args.output)) == ("e.txt", "tum", "m.json")
+    err = capsys.readouterr().err
+    assert "--pred is deprecated, use --est" in err and "use --trajectory-format" in err
+    args = parser.parse_args(["pretrain", "--out", "r", "--lr", "0.5", "--lr-step", "3"])
+    assert (args.lr, args.lr_step) == (0.5, 3)
+    args = parser.parse_args(["data", "info", "x", "--format", "kitti"])
+    assert args.source_format == "kitti"
+    args = parser.parse_args(["report", "run", "--out", "r.html"])
+    assert str(args.output) == "r.html"
+    helps = subprocess.run(
+        [sys.executable, "-m", "covio.cli", "evaluate", "--help"], capture_output=True, text=True
+    ).stdout
+    assert "--est" in helps and "--pred" not in helps and "--format " not in helps

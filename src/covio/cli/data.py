@@ -1,7 +1,7 @@
 """``covio data``: inspect datasets and recordings, and prepare KITTI's OXTS.
 
-covio data info PATH [--format F] [--json] [source options]
-covio data check PATH [--format F] [source options]   (decode every frame)
+covio data info PATH [--source-format F] [--json] [source options]
+covio data check PATH [--source-format F] [source options]   (decode every frame)
 covio data copy-oxts --raw KITTI_RAW --odometry KITTI_ODOMETRY [--sequences 00 04 ...]
 """
 
@@ -12,9 +12,10 @@ import json
 import sys
 from typing import Any
 
+from covio.cli.options import add_source_format_option
 from covio.data.frame import DataError
 from covio.data.iterate import iter_frames
-from covio.data.sources import FORMATS, describe, detect_format, open_source
+from covio.data.sources import describe, detect_format, open_source
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -25,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "info", help="sequences, frames, topics, rates, time span and IMU coverage of a dataset"
     )
     info.add_argument("path", help="dataset root, sequence folder or bag")
-    info.add_argument("--format", choices=FORMATS, help="default: detected from the layout")
+    add_source_format_option(info, old=["--format"])
     info.add_argument("--json", action="store_true", help="print JSON instead of text")
     add_source_options(info)
     info.set_defaults(func=run_info)
@@ -40,7 +41,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     check.add_argument("path", help="dataset root, sequence folder or bag")
-    check.add_argument("--format", choices=FORMATS, help="default: detected from the layout")
+    add_source_format_option(check)
     add_source_options(check)
     check.set_defaults(func=run_check)
 
@@ -116,7 +117,7 @@ def _text(value: Any) -> str:
 
 
 def run_info(args: argparse.Namespace) -> int:
-    fmt = args.format or detect_format(args.path)
+    fmt = args.source_format or detect_format(args.path)
     report: dict[str, Any] = {"path": args.path, "format": fmt}
     if fmt == "bag":
         from covio.data.bag import list_topics
@@ -160,7 +161,7 @@ def run_info(args: argparse.Namespace) -> int:
 
 
 def run_check(args: argparse.Namespace) -> int:
-    fmt = args.format or detect_format(args.path)
+    fmt = args.source_format or detect_format(args.path)
     opened = open_source(args.path, fmt, **source_options(args, fmt))
     for sequence in opened if isinstance(opened, list) else [opened]:
         skipped: list[tuple[int, str]] = []

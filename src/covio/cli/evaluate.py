@@ -11,9 +11,13 @@ import json
 import sys
 from pathlib import Path
 
+from covio.cli.options import (
+    add_hidden_alias,
+    add_output_file_option,
+    add_trajectory_format_option,
+)
 from covio.errors import OptionError
 from covio.evaluation import EvaluationError
-from covio.evaluation.formats import FORMATS
 from covio.evaluation.kitti import DEFAULT_LENGTHS_M, KittiEvaluation, parse_lengths
 from covio.evaluation.metrics import (
     TrajectoryMetrics,
@@ -40,8 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("run_dir", nargs="?", type=Path, help="a run directory to evaluate")
     parser.add_argument("--gt", type=Path, help="ground-truth trajectory file")
-    parser.add_argument("--est", "--pred", dest="est", type=Path, help="estimated trajectory")
-    parser.add_argument("--format", choices=FORMATS, default="kitti", help="file format")
+    add_hidden_alias(
+        parser, "--pred", parser.add_argument("--est", type=Path, help="estimated trajectory")
+    )
+    add_trajectory_format_option(parser, old=["--format"])
     parser.add_argument(
         "--lengths",
         type=_lengths,
@@ -53,8 +59,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--align", choices=ALIGNMENTS, default="se3", help="alignment before ATE (default se3)"
     )
     parser.add_argument("--delta", type=int, default=1, help="RPE frame distance (default 1)")
-    parser.add_argument(
-        "--precision",
+    kitti_precision = parser.add_argument(
+        "--kitti-precision",
         choices=("devkit", "float64"),
         default="devkit",
         help="devkit: the official devkit's float32 steps (default); float64: double precision",
@@ -65,7 +71,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=0.01,
         help="TUM only: max timestamp difference (s) when associating poses (default 0.01)",
     )
-    parser.add_argument("--out", type=Path, help="also write the metrics as JSON to this file")
+    add_hidden_alias(parser, "--precision", kitti_precision)
+    add_output_file_option(parser, help="also write the metrics as JSON to FILE", old=["--out"])
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
     parser.set_defaults(func=run)
 
@@ -85,11 +92,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         if args.gt is None or args.est is None:
             raise OptionError("give --gt and --est (or a run directory)")
-        gt, est = load_pair(args.gt, args.est, args.format, args.max_time_diff)
+        gt, est = load_pair(args.gt, args.est, args.trajectory_format, args.max_time_diff)
         results = {args.est.stem: _evaluate(gt, est, args.est.stem, args)}
     output = _to_json(results)
-    if args.out is not None:
-        atomic_write_text(args.out, json.dumps(output, indent=2) + "\n")
+    if args.output is not None:
+        atomic_write_text(args.output, json.dumps(output, indent=2) + "\n")
     if args.json:
         print(json.dumps(output, indent=2))
     else:
@@ -107,7 +114,7 @@ def _evaluate(
         lengths_m=DEFAULT_LENGTHS_M if args.lengths is None else args.lengths,
         alignment=args.align,
         rpe_delta_frames=args.delta,
-        precision=args.precision,
+        precision=args.kitti_precision,
     )
 
 
@@ -122,7 +129,7 @@ def _evaluate_run_dir(args: argparse.Namespace) -> dict[str, TrajectoryMetrics]:
         sequences,
         args.lengths,  # None: the lengths the run recorded
         alignment=args.align,
-        precision=args.precision,
+        precision=args.kitti_precision,
         require_segments=True,
         rpe_delta_frames=args.delta,
     )

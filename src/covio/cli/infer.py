@@ -11,7 +11,12 @@ from PIL import Image
 
 from covio.accel import autocast, set_memory_format
 from covio.batch import image_to_tensor
-from covio.cli.options import add_device_options, resolve_device_option
+from covio.cli.options import (
+    add_checkpoint_option,
+    add_device_options,
+    add_output_folder_option,
+    resolve_device_option,
+)
 from covio.data._common import load_rgb
 from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write, atomic_write_text
@@ -26,14 +31,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "Writes the scale-0 disparity and depth (metres) as .npy and a colourised PNG; with "
             "NEXT_IMAGE also pose.txt, the 4x4 pose of the second camera in the first camera's "
             "frame (T_first_second, KITTI axes, metres up to the network's scale). Images are "
-            "resized to the checkpoint's resolution. CKPT may be a covio checkpoint or a CL-SLAM "
-            "or Monodepth2 weights folder. The networks use no intrinsics."
+            "resized to the checkpoint's resolution. The networks use no intrinsics."
         ),
     )
-    parser.add_argument("--checkpoint", type=Path, required=True, metavar="CKPT")
+    add_checkpoint_option(parser, help="the networks")
     parser.add_argument("image", type=Path)
     parser.add_argument("next_image", type=Path, nargs="?", metavar="NEXT_IMAGE")
-    parser.add_argument("--out", type=Path, required=True, metavar="DIR")
+    add_output_folder_option(parser, help="folder for the outputs")
     add_device_options(parser)
     parser.set_defaults(func=run)
 

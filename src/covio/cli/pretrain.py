@@ -9,8 +9,15 @@ import sys
 from pathlib import Path
 
 from covio.cli.data import add_source_options, source_options
-from covio.cli.options import add_device_options, resolve_device_option
-from covio.data.sources import FORMATS, detect_format, open_source
+from covio.cli.options import (
+    add_device_options,
+    add_hidden_alias,
+    add_output_folder_option,
+    add_progress_option,
+    add_source_format_option,
+    resolve_device_option,
+)
+from covio.data.sources import detect_format, open_source
 from covio.losses import LossConfig
 from covio.pretrain import PretrainConfig, pretrain
 
@@ -27,7 +34,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "unchanged under torchrun --nproc_per_node N (DDP; gloo on CPU, nccl on GPU)."
         ),
     )
-    parser.add_argument("--out", type=Path, required=True, metavar="RUN", help="run directory")
+    add_output_folder_option(parser, help="the run directory")
     parser.add_argument("--domains", nargs="+", default=list(d.domains))
     parser.add_argument("--frames", type=int, default=d.frames, help="frames per sequence")
     parser.add_argument(
@@ -42,43 +49,61 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--backbone", default=d.backbone)
     parser.add_argument("--epochs", type=int, default=d.epochs)
     parser.add_argument("--batch-size", type=int, default=d.batch_size, help="per process")
-    parser.add_argument("--lr", type=float, default=d.learning_rate)
-    parser.add_argument("--lr-step", type=int, default=d.lr_step_epochs, help="epochs per ×0.1")
+    renamed = parser.add_argument(
+        "--learning-rate", dest="lr", type=float, default=d.learning_rate, help="Adam"
+    )
+    add_hidden_alias(parser, "--lr", renamed)
+    renamed = parser.add_argument(
+        "--lr-step-epochs",
+        dest="lr_step",
+        type=int,
+        default=d.lr_step_epochs,
+        help="epochs per ×0.1",
+    )
+    add_hidden_alias(parser, "--lr-step", renamed)
     parser.add_argument("--max-steps-per-epoch", type=int, default=None)
-    parser.add_argument(
-        "--flip",
+    renamed = parser.add_argument(
+        "--flip-probability",
+        dest="flip",
         type=float,
         default=d.flip_probability,
         metavar="P",
         help="probability of a horizontal flip",
     )
-    parser.add_argument(
-        "--jitter",
+    add_hidden_alias(parser, "--flip", renamed)
+    renamed = parser.add_argument(
+        "--jitter-probability",
+        dest="jitter",
         type=float,
         default=d.jitter_probability,
         metavar="P",
         help="probability of colour jitter",
     )
+    add_hidden_alias(parser, "--jitter", renamed)
     parser.add_argument("--imagenet-weights", default=None, help="local torchvision weights")
-    parser.add_argument(
-        "--initial-depth",
+    renamed = parser.add_argument(
+        "--initial-depth-m",
+        dest="initial_depth",
         type=_optional_float,
         default=d.initial_depth_m,
         metavar="M|none",
         help="start the disparity heads at this depth in metres (default %(default)s; 'none': "
         "PyTorch's default init, as the reference)",
     )
-    parser.add_argument(
-        "--initial-forward",
+    add_hidden_alias(parser, "--initial-depth", renamed)
+    renamed = parser.add_argument(
+        "--initial-forward-m",
+        dest="initial_forward",
         type=_optional_float,
         default=d.initial_forward_m,
         metavar="M|none",
         help="start PoseNet at this forward motion per frame pair in metres (default "
         "%(default)s; 'none': PyTorch's default init, as the reference)",
     )
+    add_hidden_alias(parser, "--initial-forward", renamed)
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
-    parser.add_argument("--no-progress", action="store_true")
+    add_progress_option(parser)
     add_device_options(parser)
     parser.add_argument(
         "--compile-loss",
@@ -93,7 +118,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="train on a dataset or recording instead of synthetic domains (repeatable; any "
         "format of `covio data info`, resized to --height x --width)",
     )
-    parser.add_argument("--format", choices=FORMATS, help="format of --source (default: detected)")
+    add_source_format_option(
+        parser, help="format of --source (default: detected)", old=["--format"]
+    )
     add_source_options(parser)
     parser.set_defaults(func=run)
 
@@ -137,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
     if args.source:
         sequences = []
         for path in args.source:
-            fmt = args.format or detect_format(path)
+            fmt = args.source_format or detect_format(path)
             opened = open_source(
                 path, fmt, height=args.height, width=args.width, **source_options(args, fmt)
             )

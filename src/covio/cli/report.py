@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from covio.cli.options import add_output_file_option
 from covio.evaluation import EvaluationError
 from covio.evaluation.kitti import parse_lengths
 from covio.evaluation.report import render_report
@@ -23,7 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     parser.add_argument("run_dir", type=Path, help="the run directory")
-    parser.add_argument("--out", type=Path, help="output file (default RUN_DIR/report.html)")
+    add_output_file_option(
+        parser, help="the HTML file (default RUN_DIR/report.html)", old=["--out"]
+    )
     parser.add_argument(
         "--lengths",
         type=_lengths,
@@ -45,6 +48,6 @@ def _lengths(text: str) -> tuple[float, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
-    path = render_report(args.run_dir, args.out, lengths_m=args.lengths, alignment=args.align)
+    path = render_report(args.run_dir, args.output, lengths_m=args.lengths, alignment=args.align)
     print(path)
     return 0

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
+from covio.cli.options import add_output_folder_option, add_progress_option
 from covio.errors import OptionError
 from covio.synth import SyntheticSequence, list_domains, load_domain
 
@@ -29,8 +29,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--sequence-id", default="00", help="KITTI sequence id to write (default 00)")
-    p.add_argument("--out", type=Path, help="dataset root to write into")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_output_folder_option(p, required=False, help="dataset root to write into")
+    add_progress_option(p)
     p.set_defaults(func=run)
 
 
