@@ -12,12 +12,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from covio.data.frame import Frame
+from covio.data.frame import Frame, Imu
 
 __all__ = ["DistanceGate", "GateDecision", "gate_sequence", "imu_distance_m"]
 
 
-def imu_distance_m(previous: Frame, current: Frame) -> float:
+def imu_distance_m(previous: Frame | _GateFrame, current: Frame) -> float:
     """Distance in metres driven between two consecutive frames, from the IMU speed.
 
     The speed is interpolated linearly between samples (held constant before the first and after
@@ -59,7 +59,7 @@ class DistanceGate:
         if not np.isfinite(min_distance_m) or min_distance_m < 0:
             raise ValueError(f"min_distance_m must be >= 0, got {min_distance_m}")
         self.min_distance_m = float(min_distance_m)
-        self._previous: Frame | None = None
+        self._previous: Frame | _GateFrame | None = None
         self._since_kept_m = 0.0
 
     def offer(self, frame: Frame) -> GateDecision:
@@ -74,15 +74,52 @@ class DistanceGate:
             return GateDecision(True, distance)
         return GateDecision(False, self._since_kept_m)
 
-    def state(self) -> dict[str, float]:
-        """The carried-over distance (for saving a run's progress)."""
-        return {"since_kept_m": self._since_kept_m}
+    def state(self) -> dict[str, object]:
+        """Everything :meth:`load_state` needs to continue exactly here: the carried-over
+        distance and the last frame's timestamp and IMU speed samples (numbers and arrays
+        only; the images are not needed)."""
+        previous = None
+        if self._previous is not None:
+            previous = {
+                "timestamp_s": float(self._previous.timestamp_s),
+                "imu_timestamps_s": np.array(self._previous.imu.timestamps_s),
+                "imu_speed_mps": np.array(self._previous.imu.speed_mps),
+            }
+        return {
+            "min_distance_m": self.min_distance_m,
+            "since_kept_m": self._since_kept_m,
+            "previous": previous,
+        }
+
+    def load_state(self, state: dict[str, object]) -> None:
+        """Continue from :meth:`state` (the threshold stays this gate's own)."""
+        self._since_kept_m = float(state["since_kept_m"])  # type: ignore[arg-type]
+        previous = state.get("previous")
+        if previous is None:
+            self._previous = None
+            return
+        assert isinstance(previous, dict)
+        self._previous = _GateFrame(
+            float(previous["timestamp_s"]),
+            Imu(
+                np.asarray(previous["imu_timestamps_s"], dtype=np.float64),
+                np.asarray(previous["imu_speed_mps"], dtype=np.float64),
+            ),
+        )
 
     def restore(self, previous: Frame, since_kept_m: float) -> None:
         """Continue a saved run: ``previous`` is the last frame offered before the save and
-        ``since_kept_m`` the carried-over distance from :meth:`state`."""
+        ``since_kept_m`` the carried-over distance."""
         self._previous = previous
         self._since_kept_m = float(since_kept_m)
+
+
+@dataclass(frozen=True)
+class _GateFrame:
+    """What the gate keeps of the last frame it saw (all :func:`imu_distance_m` reads)."""
+
+    timestamp_s: float
+    imu: Imu
 
 
 def gate_sequence(

@@ -16,9 +16,7 @@ from covio.realtime.learner import (
     LearnerProcess,
     LearnerReport,
     LearnerSettings,
-    load_networks,
     merge_imu,
-    save_networks,
 )
 from covio.realtime.predictor import PoseEstimate, Predictor
 from covio.realtime.stream import RealtimeConfig, RealtimeOdometry
@@ -35,7 +33,5 @@ __all__ = [
     "TornReadError",
     "WeightChannel",
     "WeightLayout",
-    "load_networks",
     "merge_imu",
-    "save_networks",
 ]

@@ -43,7 +43,8 @@ import torch
 
 from covio.data.frame import Frame, Imu
 from covio.data.gating import DistanceGate
-from covio.models.bundle import ModelConfig, Networks
+from covio.models.bundle import Networks
+from covio.models.checkpoint import load_checkpoint
 from covio.online import Learner, OnlineConfig
 from covio.realtime.channel import ChannelSpec, WeightChannel
 
@@ -51,35 +52,10 @@ __all__ = [
     "LearnerProcess",
     "LearnerReport",
     "LearnerSettings",
-    "load_networks",
     "merge_imu",
-    "save_networks",
 ]
 
 Status = Literal["stopped", "starting", "running", "dead"]
-
-
-def save_networks(networks: Networks, path: str | Path) -> Path:
-    """Write ``networks`` (config and all four state dicts) as one file a learner process can
-    load with :func:`load_networks`."""
-    path = Path(path)
-    state = {k: v.detach().cpu() for k, v in networks.state_dict().items()}
-    torch.save({"model": networks.config.to_dict(), "state": state}, path)
-    return path
-
-
-def load_networks(source: str | Path) -> Networks:
-    """Networks from a checkpoint directory (any format :func:`load_checkpoint` reads) or from
-    a file written by :func:`save_networks`."""
-    source = Path(source)
-    if source.is_dir():
-        from covio.models.checkpoint import load_checkpoint
-
-        return load_checkpoint(source)
-    data = torch.load(source, map_location="cpu", weights_only=True)
-    nets = Networks(ModelConfig.from_dict(data["model"]))
-    nets.load_state_dict(data["state"])
-    return nets.eval()
 
 
 def merge_imu(first: Imu, second: Imu) -> Imu:
@@ -233,23 +209,23 @@ def _learner_main(
     torch.set_num_threads(settings.num_threads)
     channel: WeightChannel | None = None
     try:
-        nets = load_networks(source)
+        nets = load_checkpoint(source)
         channel = WeightChannel.attach(channel_spec)
         version, published = channel.read_state()
         if version > 0:  # a restart: continue from the last published decoders
             nets.load_state_dict(published, strict=False)
-        learner = Learner(nets, settings.online, device=settings.device)
-        learner.begin_sequence(settings.sequence_name)
         if state_path is not None:  # a saved learner (weights, optimiser, buffer) continues
-            _load_state(learner, Path(state_path))
-            learner.begin_sequence(settings.sequence_name)
+            learner = Learner.load(state_path, nets, config=settings.online, device=settings.device)
+        else:
+            learner = Learner(nets, settings.online, device=settings.device)
+        learner.begin_sequence(settings.sequence_name)
         conn.send(_Ready(os.getpid(), version, nets.config.height, nets.config.width))
         adapted_steps = 0
         while True:
             message = conn.recv()
             if isinstance(message, _Stop):
                 if message.save_to is not None:
-                    _save_state(learner, Path(message.save_to))
+                    learner.save(message.save_to)
                     conn.send(_Saved(message.save_to))
                 break
             job: _Job = message
@@ -263,12 +239,12 @@ def _learner_main(
                 if adapted_steps % settings.publish_every == 0:
                     published_version = channel.publish(_decoder_state(nets, channel))
             # What it trained on, read back from the learner rather than echoed from the job.
-            history = learner.state_dict()["history"]
+            history = learner.history
             conn.send(
                 LearnerReport(
                     index=result.index,
-                    triplet=(history[0]["index"], history[1]["index"], history[2]["index"]),
-                    distances_m=(history[1]["distance_m"], history[2]["distance_m"]),
+                    triplet=(history[0][0], history[1][0], history[2][0]),
+                    distances_m=(history[1][1], history[2][1]),
                     skipped_before=job.skipped_before,
                     adapted=result.adapted,
                     losses=dict(result.losses),
@@ -294,37 +270,13 @@ def _learner_main(
         conn.close()
 
 
-def _save_state(learner: Learner, directory: Path) -> None:
-    """``directory/learner.pt`` (weights, optimiser, random state, gate, history) and
-    ``directory/buffer/`` (the replay buffer), as ``covio adapt`` lays them out."""
-    from covio.io import atomic_write
-
-    directory.mkdir(parents=True, exist_ok=True)
-    import shutil
-
-    if (directory / "buffer").exists():
-        shutil.rmtree(directory / "buffer")
-    learner.buffer.save(directory / "buffer")
-    state = learner.state_dict()
-    atomic_write(directory / "learner.pt", lambda tmp: torch.save(state, tmp))
-
-
-def _load_state(learner: Learner, directory: Path) -> None:
-    from covio.replay import ReplayBuffer
-
-    state = torch.load(directory / "learner.pt", map_location="cpu", weights_only=False)
-    learner.load_state_dict(state)
-    if (directory / "buffer").exists():
-        learner.buffer = ReplayBuffer.load(directory / "buffer", attach=False)
-
-
 class LearnerProcess:
     """Owns the learner process, the distance gate, the mailbox and the feeder thread (see the
     module docstring).
 
     Args:
-        source: the networks to start from: a checkpoint directory or a :func:`save_networks`
-            file (loaded inside the child).
+        source: the networks to start from: a checkpoint (any form
+            :func:`covio.models.load_checkpoint` reads; loaded inside the child).
         channel: the weight channel, created by the caller (it outlives learner restarts).
         settings: how the learner runs.
         on_report: optional callback for every :class:`LearnerReport` (feeder thread).

@@ -1,5 +1,8 @@
 """Replay a recorded sequence through the asynchronous variant at its real (or a given) rate.
 
+:class:`covio.runs.RealtimeRun` turns a :class:`PlaybackResult` into a sequence folder
+(:func:`covio.runs.playback_record`, :func:`covio.runs.write_sequence_folder`).
+
 Frame ``i`` is pushed at ``start + (t_i − t_0)`` (its recorded timestamps) or ``start + i / rate``;
 when a push finishes late, the next one starts at once (its delay is logged as ``late_s``).
 
@@ -18,12 +21,10 @@ The per-frame log (:data:`LOG_COLUMNS`, numbers only, NaN where not applicable):
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
@@ -32,7 +33,7 @@ from covio.realtime.learner import LearnerReport
 from covio.realtime.predictor import PoseEstimate
 from covio.realtime.stream import RealtimeOdometry
 
-__all__ = ["LOG_COLUMNS", "PlaybackResult", "play", "write_playback"]
+__all__ = ["LOG_COLUMNS", "PlaybackResult", "play"]
 
 LOG_COLUMNS = (
     "frame",
@@ -209,39 +210,3 @@ def play(
         learner_status=odometry.learner_status,
         learner_error=odometry.learner_error,
     )
-
-
-def write_playback(
-    run_dir: str | Path,
-    folder: str,
-    result: PlaybackResult,
-    ground_truth: np.ndarray | None,
-    *,
-    lengths_m: tuple[float, ...] | None = None,
-    extra_metrics: Mapping[str, object] | None = None,
-) -> Path:
-    """Write one sequence of a replay in the layout of ``covio adapt`` (:mod:`covio.runs`):
-    ``trajectory_kitti.txt`` / ``trajectory_tum.txt`` (anchored at the ground truth's first pose
-    when there is one), ``gt_*.txt``, ``log.csv`` (:data:`LOG_COLUMNS`) and ``metrics.json``
-    (:meth:`PlaybackResult.metrics`, KITTI errors, ``extra_metrics``)."""
-    from covio.evaluation.kitti import DEFAULT_LENGTHS_M
-    from covio.evaluation.rundir import write_run_sequence
-    from covio.evaluation.trajectory import Trajectory
-    from covio.runs import errors_of
-
-    estimate = result.poses
-    stamps = np.array([e.timestamp_s for e in result.estimates])
-    gt = None
-    if ground_truth is not None:
-        gt = Trajectory(np.asarray(ground_truth, dtype=np.float64), stamps)
-        estimate = gt.poses[0] @ estimate
-    trajectory = Trajectory(estimate, stamps)
-    lengths = DEFAULT_LENGTHS_M if lengths_m is None else tuple(lengths_m)
-    metrics: dict[str, object] = dict(result.metrics())
-    summary = errors_of(gt, trajectory, lengths)
-    if summary is not None:
-        metrics.update(dataclasses.asdict(summary))
-    metrics["lengths_m"] = list(lengths)
-    metrics.update(extra_metrics or {})
-    write_run_sequence(run_dir, folder, trajectory, gt, "kitti", metrics, result.log())
-    return write_run_sequence(run_dir, folder, trajectory, gt, "tum")

@@ -27,13 +27,12 @@ from covio.accel import Precision
 from covio.data.frame import Frame, Imu
 from covio.data.resize import resize_frame
 from covio.models.bundle import Networks
+from covio.models.checkpoint import load_checkpoint, save_checkpoint
 from covio.realtime.channel import WeightChannel, WeightLayout
 from covio.realtime.learner import (
     LearnerProcess,
     LearnerReport,
     LearnerSettings,
-    load_networks,
-    save_networks,
 )
 from covio.realtime.predictor import PoseEstimate, Predictor
 
@@ -98,7 +97,7 @@ class RealtimeOdometry:
             self.networks = networks
         else:
             self._source = Path(networks)
-            self.networks = load_networks(networks)
+            self.networks = load_checkpoint(networks)
         self.height, self.width = self.networks.config.height, self.networks.config.width
         self.intrinsics = None if intrinsics is None else np.asarray(intrinsics, dtype=np.float64)
         self.channel: WeightChannel | None = None
@@ -139,7 +138,7 @@ class RealtimeOdometry:
             source = self._source
             if source is None:
                 self._tmpdir = Path(tempfile.mkdtemp(prefix="covio-realtime-"))
-                source = save_networks(self.networks, self._tmpdir / "networks.pt")
+                source = save_checkpoint(self.networks, self._tmpdir / "networks")
             self.learner = LearnerProcess(source, self.channel, self.config.learner)
             try:
                 self.learner.start(state_path)

@@ -1,0 +1,171 @@
+"""Asynchronous runs (``covio run --async``): sequences replayed on schedule through the
+real-time predictor beside the background learner, written in the layout of :mod:`covio.runs`.
+
+Per sequence: its frames are loaded first (so reading them does not eat into the schedule),
+pushed at their recorded rate or ``rate_hz`` (:func:`covio.realtime.playback.play`), the
+learner is stopped with its state saved into the sequence folder (``learner.pt``, ``buffer/``,
+:meth:`covio.online.Learner.save`) and the next sequence's learner starts from it. The sequence
+folder gets what :func:`~covio.runs.write_sequence_folder` writes, with the playback's per-frame
+log (:data:`covio.realtime.playback.LOG_COLUMNS`) and its metrics
+(:meth:`~covio.realtime.playback.PlaybackResult.metrics`: latency, the learner's update steps
+offered / taken / skipped / adapted). Not resumable: a real-time replay cannot be continued
+mid-way with the same timing.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from covio.data.frame import Frame, Sequence
+from covio.data.iterate import iter_frames
+from covio.evaluation.kitti import DEFAULT_LENGTHS_M
+from covio.models.bundle import Networks
+from covio.models.checkpoint import save_checkpoint
+from covio.online import OnlineConfig
+from covio.realtime.playback import PlaybackResult
+from covio.runs.record import SequenceRecord, sequence_metrics, write_sequence_folder
+
+__all__ = ["RealtimeRun", "playback_record"]
+
+_INDEX_COLUMNS = ("learner_triplet_0", "learner_triplet_1", "learner_triplet_2")
+
+
+def playback_record(
+    result: PlaybackResult, name: str, frames: list[Frame], indices: list[int]
+) -> SequenceRecord:
+    """A replay as a :class:`SequenceRecord`: the predictor's poses, the frames' timestamps and
+    ground truth, and the playback log with frame numbers mapped to ``indices`` (the played
+    frames' indices in their source)."""
+    if len(frames) != len(result.estimates) or len(indices) != len(frames):
+        raise ValueError(
+            f"{name}: {len(result.estimates)} estimates for {len(frames)} frames / "
+            f"{len(indices)} indices"
+        )
+    log = result.log()
+    lookup = np.asarray(indices, dtype=np.float64)
+    log["frame"] = lookup.copy()
+    for column in _INDEX_COLUMNS:
+        values = log[column]
+        known = np.isfinite(values)
+        values[known] = lookup[values[known].astype(np.int64)]
+    record = SequenceRecord(name, seconds=result.wall_s)
+    names = list(log)
+    for position, (estimate, frame) in enumerate(zip(result.estimates, frames, strict=True)):
+        row = {column: float(log[column][position]) for column in names}
+        record.add(indices[position], estimate.T_world_cam, frame.timestamp_s, row, frame.pose)
+    return record
+
+
+@dataclass
+class RealtimeRun:
+    """An asynchronous run over sequences in order (the learner's state carried along).
+
+    Attributes:
+        run_dir: where the sequence folders go.
+        networks: the source networks (the predictor's; the learner loads a copy).
+        sequences: ``(name, sequence)`` in order (:func:`covio.data.specs.open_sequences`).
+        online: the learner's settings.
+        rate_hz: replay rate; ``None``: the recorded timestamps.
+        publish_every: publish the decoders after every this many adapted steps.
+        learner_threads: torch threads of the learner process.
+        learner_device, predictor_device: where each runs.
+        drain_s: after the last frame, wait up to this long for the learner's step.
+        learner_delay_s: extra sleep per learner step (to slow it down in tests).
+        lengths_m: KITTI segment lengths of the metrics.
+        save_weights: write ``weights/`` (the published decoders) per sequence.
+        skip_bad_frames: leave out frames that cannot be decoded.
+    """
+
+    run_dir: Path
+    networks: Networks
+    sequences: list[tuple[str, Sequence]]
+    online: OnlineConfig
+    rate_hz: float | None = None
+    publish_every: int = 1
+    learner_threads: int = 1
+    learner_device: str = "cpu"
+    predictor_device: str = "cpu"
+    drain_s: float = 0.0
+    learner_delay_s: float = 0.0
+    lengths_m: tuple[float, ...] = DEFAULT_LENGTHS_M
+    save_weights: bool = True
+    skip_bad_frames: bool = False
+
+    def run(
+        self,
+        on_sequence: Callable[[str, dict[str, Any]], None] | None = None,
+        on_warning: Callable[[str], None] | None = None,
+    ) -> list[Path]:
+        """Run every sequence; returns the sequence folders. ``on_sequence(folder, metrics)``
+        after each; ``on_warning(message)`` when the learner died during a sequence."""
+        from covio.realtime import LearnerSettings, RealtimeConfig, RealtimeOdometry
+        from covio.realtime.playback import play
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        state: Path | None = None
+        folders = []
+        for position, (name, sequence) in enumerate(self.sequences):
+            folder = f"{position:02d}_{name}"
+            began = time.perf_counter()
+            bad: list[tuple[int, str]] = []
+            loaded = list(iter_frames(sequence, skip_bad_frames=self.skip_bad_frames, skipped=bad))
+            if not loaded:
+                raise ValueError(f"{name}: no frame could be read")
+            indices = [index for index, _ in loaded]
+            frames = [frame for _, frame in loaded]
+            load_s = time.perf_counter() - began
+            settings = LearnerSettings(
+                online=self.online,
+                publish_every=self.publish_every,
+                num_threads=self.learner_threads,
+                sequence_name=name,
+                extra_delay_s=self.learner_delay_s,
+                device=self.learner_device,
+            )
+            odometry = RealtimeOdometry(
+                self.networks,
+                RealtimeConfig(
+                    learner=settings,
+                    adapt=self.online.adapt,
+                    predictor_device=self.predictor_device,
+                ),
+            )
+            directory = self.run_dir / folder
+            odometry.start(state_path=state)
+            try:
+                result = play(odometry, frames, rate_hz=self.rate_hz, drain_s=self.drain_s)
+            finally:
+                odometry.stop(save_to=directory if self.online.adapt else None)
+            # The step in flight at the end reports during stop(); the triplet left waiting
+            # is skipped.
+            result.reports, result.skipped = odometry.learner_reports, odometry.skipped_steps
+            record = playback_record(result, name, frames, indices)
+            record.bad_frames = bad
+            extra: dict[str, Any] = {
+                "mode": "async",
+                "load_s": load_s,
+                **result.metrics(),
+                "frames": len(record),
+            }
+            metrics = sequence_metrics(record, self.lengths_m, extra)
+            write_sequence_folder(self.run_dir, folder, record, metrics)
+            if self.save_weights:
+                save_checkpoint(
+                    self.networks,
+                    directory / "weights",
+                    metadata={"run": str(self.run_dir), "after_sequence": folder},
+                )
+            if result.learner_status == "dead" and on_warning is not None:
+                on_warning(f"{folder}: the learner died: {result.learner_error}")
+            if (directory / "learner.pt").is_file():
+                state = directory
+            folders.append(directory)
+            if on_sequence is not None:
+                on_sequence(folder, metrics)
+        return folders
