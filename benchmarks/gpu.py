@@ -31,11 +31,15 @@ def _sync(device: torch.device) -> None:
 def learner_seconds(h: int, w: int, precision: str, device: torch.device, frames: int) -> dict:
     from covio.models.bundle import ModelConfig, Networks
     from covio.online import Learner, OnlineConfig
+    from covio.replay import ReplayConfig
     from covio.synth import SyntheticSequence
 
     torch.manual_seed(0)
     nets = Networks(ModelConfig(height=h, width=w))
-    config = OnlineConfig(threshold=1.01, precision=precision)  # type: ignore[arg-type]
+    config = OnlineConfig(
+        replay=ReplayConfig(threshold=1.01),
+        precision=precision,  # type: ignore[arg-type]
+    )
     learner = Learner(nets, config, device=device)
     warmup = 4
     seq = SyntheticSequence("night_city", warmup + frames, h, w, seed=3)

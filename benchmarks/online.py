@@ -59,6 +59,7 @@ def child(height: int, width: int, mode: str, frames: int, threads: int, allocat
 
     from covio.models.bundle import ModelConfig, Networks
     from covio.online import Learner, OnlineConfig
+    from covio.replay import ReplayConfig
     from covio.synth import SyntheticSequence
 
     torch.set_num_threads(threads)
@@ -68,7 +69,9 @@ def child(height: int, width: int, mode: str, frames: int, threads: int, allocat
         tune_allocator()
     torch.manual_seed(0)
     nets = Networks(ModelConfig(height=height, width=width))
-    config = OnlineConfig(batch_size=3, update_cycles=5, threshold=1.01, **MODES[mode])
+    config = OnlineConfig(
+        batch_size=3, update_cycles=5, replay=ReplayConfig(threshold=1.01), **MODES[mode]
+    )
     learner = Learner(nets, config)
     # Two frames without a triplet, then the first replay draws fill the buffer (and compile
     # the kernels for b = 2 and b = 3).
@@ -115,10 +118,10 @@ def steal_percent(before: list[int], after: list[int]) -> float | None:
 
 
 def buffer_update_cost(size: int, dims: int = 512, offers: int = 200) -> dict:
-    from covio.replay import DiversitySelector
+    from covio.replay import DiversitySelector, ReplayConfig
 
     rng = np.random.default_rng(0)
-    selector = DiversitySelector(size, threshold=1.01)
+    selector = DiversitySelector(ReplayConfig(size, threshold=1.01))
     for i in range(size):
         selector.offer(rng.standard_normal(dims), i)
     features = rng.standard_normal((offers, dims))

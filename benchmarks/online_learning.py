@@ -100,7 +100,7 @@ def per_cycle_losses(args: argparse.Namespace, precision: str, cycles: int = 5) 
     source weights (no replay: the same batch in both precisions)."""
     import torch
 
-    from covio.online import Learner, OnlineConfig, loss_config_for
+    from covio.online import Learner, OnlineConfig
     from covio.pretrained import load_shipped
     from covio.synth import SyntheticSequence
 
@@ -111,9 +111,7 @@ def per_cycle_losses(args: argparse.Namespace, precision: str, cycles: int = 5) 
 
         nets = load_checkpoint(args.checkpoint)
     cfg = nets.config
-    config = OnlineConfig(
-        batch_size=1, update_cycles=cycles, loss=loss_config_for(cfg), precision=precision
-    )
+    config = OnlineConfig(batch_size=1, update_cycles=cycles, precision=precision)
     learner = Learner(nets, config, device="cpu")
     learner.begin_sequence("fixed")
     seq = SyntheticSequence(args.domains[0], 12, cfg.height, cfg.width, args.seed)
@@ -131,7 +129,7 @@ def compare_precisions_on_kitti(args: argparse.Namespace) -> int:
 
     from covio.data.frame import FrameList
     from covio.data.sources import open_source
-    from covio.online import Learner, OnlineConfig, loss_config_for
+    from covio.online import Learner, OnlineConfig
     from covio.pretrained import load_shipped
     from covio.runs import run_learner_on
 
@@ -154,7 +152,7 @@ def compare_precisions_on_kitti(args: argparse.Namespace) -> int:
     for precision in ("fp32", "bf16"):
         table[precision] = {}
         for mode, settings in modes.items():
-            config = OnlineConfig(loss=loss_config_for(cfg), precision=precision, **settings)
+            config = OnlineConfig(precision=precision, **settings)
             learner = Learner(source.__class__(cfg).to("cpu"), config, device="cpu")
             learner.nets.load_state_dict(source.state_dict())
             errors = run_learner_on(learner, frames, "kitti_excerpt").errors(lengths)

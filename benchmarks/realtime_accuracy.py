@@ -38,7 +38,7 @@ import torch
 from covio.data.frame import Frame
 from covio.evaluation.trajectory import Trajectory
 from covio.models.bundle import Networks
-from covio.online import Learner, OnlineConfig, loss_config_for
+from covio.online import Learner, OnlineConfig
 from covio.realtime import LearnerSettings, RealtimeConfig, RealtimeOdometry
 from covio.realtime.playback import play
 from covio.runs import errors_of
@@ -213,9 +213,7 @@ def main() -> None:
     args = parser.parse_args()
     nets = load_model(args.checkpoint).eval()
     cfg = nets.config
-    online = OnlineConfig(
-        batch_size=args.batch_size, update_cycles=args.cycles, loss=loss_config_for(cfg)
-    )
+    online = OnlineConfig(batch_size=args.batch_size, update_cycles=args.cycles)
     if args.precision is not None:
         if "precision" not in {f.name for f in dataclasses.fields(OnlineConfig)}:
             parser.error("--precision: this covio's OnlineConfig has no precision setting")

@@ -22,6 +22,7 @@ from covio.accel import (
 from covio.models.bundle import ModelConfig, Networks
 from covio.models.checkpoint import save_checkpoint
 from covio.online import Learner, OnlineConfig
+from covio.replay import ReplayConfig
 from covio.synth import SyntheticSequence
 
 NO_CUDA = not torch.cuda.is_available()
@@ -102,7 +103,10 @@ def test_bf16_learner_follows_fp32() -> None:
     runs = {}
     for precision in ("fp32", "bf16"):
         nets = copy.deepcopy(start)
-        learner = Learner(nets, OnlineConfig(update_cycles=2, threshold=1.01, precision=precision))
+        config = OnlineConfig(
+            update_cycles=2, replay=ReplayConfig(threshold=1.01), precision=precision
+        )
+        learner = Learner(nets, config)
         learner.begin_sequence("t")
         runs[precision] = (learner, [learner.step(f, i) for i, f in enumerate(frames)])
     (_, r32), (l16, r16) = runs["fp32"], runs["bf16"]

@@ -13,6 +13,7 @@ from covio.batch import TripletBatch
 from covio.geometry import matrix_to_pose_vector, pose_vector_to_matrix, warp
 from covio.losses import (
     LossConfig,
+    LossContext,
     box_mean3,
     identity_losses,
     prepare_loss_context,
@@ -23,6 +24,7 @@ from covio.losses import (
     velocity_loss,
     warp_sources,
 )
+from covio.models.bundle import DepthOutputs
 
 
 # ---------------------------------------------------------------- a hand-built planar scene
@@ -131,7 +133,7 @@ def test_warp_sources_equals_warp_per_source() -> None:
         ],
         1,
     )
-    ctx = prepare_loss_context(batch, LossConfig())
+    ctx = prepare_loss_context(batch, LossConfig(), depth_outputs=DepthOutputs())
     sources = batch.images[:, [0, 2]]
     got = warp_sources(sources, depth, transforms, batch.intrinsics, ctx.rays)
     for s in range(2):
@@ -147,22 +149,22 @@ def test_ground_truth_photometric_loss_far_below_identity() -> None:
     batch, aa, t = planar_triplet()
     config = LossConfig(automask=False, smoothness_weight=0.0, velocity_weight=0.0)
     disps = _disparities_from_depth(batch.depth_m, (0,))
-    gt = self_supervised_loss(batch, disps, aa, t, dataclasses.replace(config, scales=(0,)))
+    one = DepthOutputs(scales=(0,))
+    gt = self_supervised_loss(batch, disps, aa, t, config, depth_outputs=one)
     identity = identity_losses(batch, noise_std=0.0).min(1).values.mean()
     assert gt.photometric.item() < 0.25 * identity.item(), (gt.photometric, identity)
     # a wrong pose (no motion) is much worse than the true one
-    zero = self_supervised_loss(
-        batch, disps, aa * 0, t * 0, dataclasses.replace(config, scales=(0,))
-    )
+    zero = self_supervised_loss(batch, disps, aa * 0, t * 0, config, depth_outputs=one)
     assert gt.photometric.item() < 0.5 * zero.photometric.item()
 
 
 def test_automask_takes_the_minimum_with_identity() -> None:
     batch, aa, t = planar_triplet(16, 32)
     disps = _disparities_from_depth(batch.depth_m * 3, (0,))  # wrong depth
-    with_mask = self_supervised_loss(batch, disps, aa * 0, t * 0, LossConfig(scales=(0,)))
+    one = DepthOutputs(scales=(0,))
+    with_mask = self_supervised_loss(batch, disps, aa * 0, t * 0, depth_outputs=one)
     without = self_supervised_loss(
-        batch, disps, aa * 0, t * 0, LossConfig(scales=(0,), automask=False)
+        batch, disps, aa * 0, t * 0, LossConfig(automask=False), depth_outputs=one
     )
     assert with_mask.photometric.item() <= without.photometric.item() + 1e-4
 
@@ -255,10 +257,12 @@ def _double(batch: TripletBatch) -> TripletBatch:
 def test_total_is_the_documented_combination() -> None:
     batch, _, _ = planar_triplet(16, 32)
     batch = TripletBatch.collate([batch, batch])
-    config = LossConfig(scales=(0, 1))
-    disps, aa, t = _random_outputs(batch, config.scales)
-    ctx = prepare_loss_context(batch, config, torch.Generator().manual_seed(0))
-    terms = self_supervised_loss(batch, disps, aa, t, config, context=ctx)
+    config, outputs = LossConfig(), DepthOutputs(scales=(0, 1))
+    disps, aa, t = _random_outputs(batch, outputs.scales)
+    ctx = prepare_loss_context(
+        batch, config, torch.Generator().manual_seed(0), depth_outputs=outputs
+    )
+    terms = self_supervised_loss(batch, disps, aa, t, config, depth_outputs=outputs, context=ctx)
     sm = [smoothness_loss(d, ctx.targets[i]) for i, d in enumerate(disps)]
     expected = (
         terms.per_scale_photometric[0]
@@ -271,31 +275,108 @@ def test_total_is_the_documented_combination() -> None:
     torch.testing.assert_close(terms.total, expected.mean())
     weights = torch.tensor([0.8, 0.2])
     weighted = self_supervised_loss(
-        batch, disps, aa, t, config, context=ctx, sample_weights=weights
+        batch, disps, aa, t, config, depth_outputs=outputs, context=ctx, sample_weights=weights
     )
     torch.testing.assert_close(weighted.total, (expected * weights).sum())
 
 
-def test_precomputed_context_equals_fresh_computation() -> None:
-    batch, _, _ = planar_triplet(16, 32)
-    config = LossConfig(scales=(0, 1, 2))
-    disps, aa, t = _random_outputs(batch, config.scales)
-    ctx = prepare_loss_context(batch, config, torch.Generator().manual_seed(5))
-    a = self_supervised_loss(batch, disps, aa, t, config, context=ctx)
-    b = self_supervised_loss(
-        batch, disps, aa, t, config, generator=torch.Generator().manual_seed(5)
+def _context_by_hand(
+    batch: TripletBatch, scales: tuple[int, ...], seed: int, noise_std: float = 1e-5
+) -> LossContext:
+    """:class:`LossContext` recomputed from its definition, without prepare_loss_context's code:
+    identity losses from ssim_dissimilarity (tested against brute force) and L1 with the
+    seeded tie noise, rays ``((u − cx)/fx, (v − cy)/fy, 1)`` pixel by pixel, targets as block
+    means, masks as every 2^s-th pixel, the SSIM's target statistics by average pooling."""
+    b, h, w = batch.batch_size, batch.height, batch.width
+    centre = batch.images[:, 1]
+    identity = torch.stack(
+        [
+            0.85 * ssim_dissimilarity(batch.images[:, k], centre).mean(1)
+            + 0.15 * (batch.images[:, k] - centre).abs().mean(1)
+            for k in (0, 2)
+        ],
+        1,
     )
-    assert torch.equal(a.total, b.total)
+    noise = torch.randn((b, 2, h, w), generator=torch.Generator().manual_seed(seed))
+    identity = identity + noise_std * noise
+    rays = torch.empty(b, 3, h * w)
+    for i in range(b):
+        fx, fy = float(batch.intrinsics[i, 0, 0]), float(batch.intrinsics[i, 1, 1])
+        cx, cy = float(batch.intrinsics[i, 0, 2]), float(batch.intrinsics[i, 1, 2])
+        assert float(batch.intrinsics[i, 0, 1]) == 0.0  # no skew in these tests
+        for v in range(h):
+            for u in range(w):
+                rays[i, :, v * w + u] = torch.tensor([(u - cx) / fx, (v - cy) / fy, 1.0])
+    targets = [centre.reshape(b, 3, h // 2**s, 2**s, w // 2**s, 2**s).mean((3, 5)) for s in scales]
+    masks = None
+    if batch.mask is not None:
+        masks = [batch.mask[..., :: 2**s, :: 2**s] for s in scales]
+    padded = F.pad(centre, (1, 1, 1, 1), mode="reflect")
+    padded_sq = F.pad(centre * centre, (1, 1, 1, 1), mode="reflect")
+    return LossContext(
+        identity, rays, targets, masks, F.avg_pool2d(padded, 3, 1), F.avg_pool2d(padded_sq, 3, 1)
+    )
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_precomputed_context_equals_fresh_computation(masked: bool) -> None:
+    """The prepared context against its definition recomputed by hand, and the loss from it
+    against the loss from the hand-made context and against the loss preparing its own."""
+    batch, _, _ = planar_triplet(16, 32)
+    batch = TripletBatch.collate([batch, batch])
+    if masked:
+        mask = torch.rand(2, 1, 16, 32, generator=torch.Generator().manual_seed(1)) > 0.3
+        batch = dataclasses.replace(batch, mask=mask)
+    config, outputs = LossConfig(), DepthOutputs(scales=(0, 1, 2))
+    disps, aa, t = _random_outputs(batch, outputs.scales)
+    ctx = prepare_loss_context(
+        batch, config, torch.Generator().manual_seed(5), depth_outputs=outputs
+    )
+    by_hand = _context_by_hand(batch, outputs.scales, seed=5)
+    tol = {"rtol": 1e-5, "atol": 1e-6}
+    assert ctx.identity is not None and by_hand.identity is not None
+    torch.testing.assert_close(ctx.identity, by_hand.identity, **tol)
+    torch.testing.assert_close(ctx.rays, by_hand.rays, **tol)
+    assert len(ctx.targets) == 3
+    for got, want in zip(ctx.targets, by_hand.targets, strict=True):
+        torch.testing.assert_close(got, want, **tol)
+    if masked:
+        assert ctx.masks is not None and by_hand.masks is not None
+        for got_mask, want_mask in zip(ctx.masks, by_hand.masks, strict=True):
+            assert torch.equal(got_mask, want_mask)
+    else:
+        assert ctx.masks is None
+    assert ctx.target_mean is not None and ctx.target_mean_sq is not None
+    torch.testing.assert_close(ctx.target_mean, by_hand.target_mean, **tol)
+    torch.testing.assert_close(ctx.target_mean_sq, by_hand.target_mean_sq, **tol)
+
+    a = self_supervised_loss(batch, disps, aa, t, config, depth_outputs=outputs, context=ctx)
+    hand = self_supervised_loss(batch, disps, aa, t, config, depth_outputs=outputs, context=by_hand)
+    torch.testing.assert_close(a.per_sample, hand.per_sample, **tol)
+    fresh = self_supervised_loss(
+        batch,
+        disps,
+        aa,
+        t,
+        config,
+        depth_outputs=outputs,
+        generator=torch.Generator().manual_seed(5),
+    )
+    assert torch.equal(a.total, fresh.total)  # the same computation: identical
 
 
 def test_full_mask_equals_no_mask_and_mask_restricts() -> None:
     batch, _, _ = planar_triplet(16, 32)
-    config = LossConfig(scales=(0, 1))
-    disps, aa, t = _random_outputs(batch, config.scales)
+    config, outputs = LossConfig(), DepthOutputs(scales=(0, 1))
+    disps, aa, t = _random_outputs(batch, outputs.scales)
     g = torch.Generator
-    plain = self_supervised_loss(batch, disps, aa, t, config, generator=g().manual_seed(1))
+    plain = self_supervised_loss(
+        batch, disps, aa, t, config, depth_outputs=outputs, generator=g().manual_seed(1)
+    )
     full = dataclasses.replace(batch, mask=torch.ones(1, 1, 16, 32, dtype=torch.bool))
-    masked_all = self_supervised_loss(full, disps, aa, t, config, generator=g().manual_seed(1))
+    masked_all = self_supervised_loss(
+        full, disps, aa, t, config, depth_outputs=outputs, generator=g().manual_seed(1)
+    )
     torch.testing.assert_close(plain.total, masked_all.total)
     half = torch.zeros(1, 1, 16, 32, dtype=torch.bool)
     half[..., :16] = True
@@ -307,7 +388,8 @@ def test_full_mask_equals_no_mask_and_mask_restricts() -> None:
         disps[:1],
         aa,
         t,
-        dataclasses.replace(config, scales=(0,)),
+        config,
+        depth_outputs=DepthOutputs(scales=(0,)),
         generator=g().manual_seed(1),
     )
     b = self_supervised_loss(
@@ -315,7 +397,8 @@ def test_full_mask_equals_no_mask_and_mask_restricts() -> None:
         changed[:1],
         aa,
         t,
-        dataclasses.replace(config, scales=(0,), smoothness_weight=0.0),
+        dataclasses.replace(config, smoothness_weight=0.0),
+        depth_outputs=DepthOutputs(scales=(0,)),
         generator=g().manual_seed(1),
     )
     torch.testing.assert_close(a.photometric, b.photometric)
@@ -346,8 +429,8 @@ def test_fused_loss_equals_reference_formulation(dtype: torch.dtype, masked: boo
     if masked:
         mask = torch.rand(2, 1, 16, 32, generator=torch.Generator().manual_seed(3)) > 0.3
         batch = dataclasses.replace(batch, mask=mask)
-    config = LossConfig(scales=(0, 1, 2))
-    disps, aa, t = _random_outputs(batch, config.scales, dtype, seed=4)
+    config, outputs = LossConfig(), DepthOutputs(scales=(0, 1, 2))
+    disps, aa, t = _random_outputs(batch, outputs.scales, dtype, seed=4)
     terms, grads = [], []
     for fused in (True, False):
         inputs = [x.clone().requires_grad_() for x in (*disps, aa, t)]
@@ -357,6 +440,7 @@ def test_fused_loss_equals_reference_formulation(dtype: torch.dtype, masked: boo
             inputs[3],
             inputs[4],
             config,
+            depth_outputs=outputs,
             generator=torch.Generator().manual_seed(9),
             fused=fused,
         )
@@ -378,13 +462,13 @@ def test_fused_loss_equals_reference_formulation(dtype: torch.dtype, masked: boo
 def test_loss_gradcheck(fused: bool) -> None:
     batch, _, _ = planar_triplet(8, 16)
     batch = _double(batch)
-    config = LossConfig(scales=(0, 1), automask=False)
-    disps, aa, t = _random_outputs(batch, config.scales, torch.float64, seed=2)
-    ctx = prepare_loss_context(batch, config, fused=fused)
+    config, outputs = LossConfig(automask=False), DepthOutputs(scales=(0, 1))
+    disps, aa, t = _random_outputs(batch, outputs.scales, torch.float64, seed=2)
+    ctx = prepare_loss_context(batch, config, depth_outputs=outputs, fused=fused)
 
     def f(d0, d1, aa_, t_):
         return self_supervised_loss(
-            batch, [d0, d1], aa_, t_, config, context=ctx, fused=fused
+            batch, [d0, d1], aa_, t_, config, depth_outputs=outputs, context=ctx, fused=fused
         ).total
 
     inputs = tuple(x.clone().requires_grad_() for x in (*disps, aa, t))
@@ -393,11 +477,20 @@ def test_loss_gradcheck(fused: bool) -> None:
 
 def test_shape_errors() -> None:
     batch, aa, t = planar_triplet(16, 32)
+    one = DepthOutputs(scales=(0,))
     with pytest.raises(ValueError, match="disparities"):
-        self_supervised_loss(batch, [torch.rand(1, 1, 8, 8)], aa, t, LossConfig(scales=(0,)))
-    with pytest.raises(ValueError, match="translation"):
+        self_supervised_loss(batch, [torch.rand(1, 1, 8, 8)], aa, t, depth_outputs=one)
+    with pytest.raises(ValueError, match="disparities"):  # two scales for a one-scale decoder
         self_supervised_loss(
-            batch, [torch.rand(1, 1, 16, 32)], aa, t[:, :1], LossConfig(scales=(0,))
+            batch, [torch.rand(1, 1, 16, 32), torch.rand(1, 1, 8, 16)], aa, t, depth_outputs=one
+        )
+    with pytest.raises(ValueError, match="translation"):
+        self_supervised_loss(batch, [torch.rand(1, 1, 16, 32)], aa, t[:, :1], depth_outputs=one)
+    two = DepthOutputs(scales=(0, 1))
+    ctx = prepare_loss_context(batch, LossConfig(), depth_outputs=two)
+    with pytest.raises(ValueError, match="context"):  # prepared for other networks
+        self_supervised_loss(
+            batch, [torch.rand(1, 1, 16, 32)], aa, t, depth_outputs=one, context=ctx
         )
 
 
@@ -416,8 +509,15 @@ def test_synthetic_ground_truth_photometric_loss_far_below_identity() -> None:
     batch, aa, t = _synthetic_ground_truth_triplet()
     assert batch.depth_m is not None
     depth = torch.where(batch.depth_m > 0, batch.depth_m, torch.full_like(batch.depth_m, 1e3))
-    config = LossConfig(scales=(0,), automask=False, smoothness_weight=0.0, velocity_weight=0.0)
-    gt = self_supervised_loss(batch, _disparities_from_depth(depth, (0,)), aa, t, config)
+    config = LossConfig(automask=False, smoothness_weight=0.0, velocity_weight=0.0)
+    gt = self_supervised_loss(
+        batch,
+        _disparities_from_depth(depth, (0,)),
+        aa,
+        t,
+        config,
+        depth_outputs=DepthOutputs(scales=(0,)),
+    )
     identity = identity_losses(batch, noise_std=0.0).min(1).values.mean()
     assert gt.photometric.item() < 0.4 * identity.item(), (gt.photometric, identity)
     # the IMU distance agrees with the ground-truth translation
@@ -429,8 +529,8 @@ def test_compiled_kernels_equal_the_eager_ones() -> None:
     """The SSIM + L1 kernels through torch.compile: the same loss and gradients."""
     batch, _, _ = planar_triplet(16, 32)
     batch = TripletBatch.collate([batch, batch])
-    config = LossConfig(scales=(0, 1, 2))
-    disps, aa, t = _random_outputs(batch, config.scales, seed=6)
+    config, depth = LossConfig(), DepthOutputs(scales=(0, 1, 2))
+    disps, aa, t = _random_outputs(batch, depth.scales, seed=6)
     outputs = []
     for compiled in (False, True):
         inputs = [x.clone().requires_grad_() for x in (*disps, aa, t)]
@@ -440,6 +540,7 @@ def test_compiled_kernels_equal_the_eager_ones() -> None:
             inputs[3],
             inputs[4],
             config,
+            depth_outputs=depth,
             generator=torch.Generator().manual_seed(2),
             compiled=compiled,
         )
@@ -468,3 +569,18 @@ def test_hand_written_ssim_backward_gradcheck() -> None:
         warped.reshape(4, 3, 6, 7), target.expand(4, 3, 6, 7), fused=False
     ).reshape(2, 1, 2, 6, 7)
     torch.testing.assert_close(f(warped), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_loss_config_reads_dicts_written_with_the_architecture() -> None:
+    """Run files and learner states written before the scales and the depth range moved to the
+    networks have them in the loss settings: read, and ignored (the networks' values win)."""
+    old = {
+        **dataclasses.asdict(LossConfig(velocity_weight=0.1)),
+        "scales": [0, 1],
+        "min_depth_m": 0.5,
+        "max_depth_m": 80.0,
+    }
+    assert LossConfig.from_dict(old) == LossConfig(velocity_weight=0.1)
+    assert not {"scales", "min_depth_m", "max_depth_m"} & set(dataclasses.asdict(LossConfig()))
+    with pytest.raises(TypeError):
+        LossConfig.from_dict({"smoothness": 1.0})

@@ -20,6 +20,7 @@ from covio.data.frame import Frame, Imu
 from covio.models.bundle import ModelConfig, Networks
 from covio.models.checkpoint import save_checkpoint
 from covio.online import Learner, OnlineConfig, buffer_feature
+from covio.replay import ReplayConfig
 from covio.synth import SyntheticSequence
 
 H = W = 64  # the smallest resolution the networks accept
@@ -47,7 +48,7 @@ def _run(nets: Networks, frames: list[Frame], config: OnlineConfig) -> tuple[Lea
 
 
 # Threshold above 1: every triplet enters the buffer, so replay is exercised at once.
-FAST = OnlineConfig(update_cycles=2, threshold=1.01)
+FAST = OnlineConfig(update_cycles=2, replay=ReplayConfig(threshold=1.01))
 
 
 def test_frozen_parts_bit_identical_decoders_change(networks, frames):
@@ -99,7 +100,9 @@ def test_optimised_equals_straightforward(networks, frames):
     outputs = []
     for straightforward in (False, True):
         nets = copy.deepcopy(networks)
-        config = OnlineConfig(update_cycles=2, threshold=1.01, straightforward=straightforward)
+        config = OnlineConfig(
+            update_cycles=2, replay=ReplayConfig(threshold=1.01), straightforward=straightforward
+        )
         _, results = _run(nets, frames, config)
         outputs.append((nets.state_dict(), [r.pose for r in results], results))
     assert max(r.replay_samples for r in outputs[0][2]) == 2  # b - 1 replay samples were used
@@ -111,7 +114,9 @@ def test_channels_last_equals_contiguous_up_to_rounding(networks, frames):
     outputs = []
     for channels_last in (True, False):
         nets = copy.deepcopy(networks)
-        config = OnlineConfig(update_cycles=2, threshold=1.01, channels_last=channels_last)
+        config = OnlineConfig(
+            update_cycles=2, replay=ReplayConfig(threshold=1.01), channels_last=channels_last
+        )
         _, results = _run(nets, frames[:5], config)
         outputs.append((nets.state_dict(), [r.pose for r in results], results))
     assert nets.depth_decoder.upconv_4_0.conv.conv.weight.is_contiguous()
@@ -124,7 +129,9 @@ def test_micro_batches_equal_the_whole_batch_up_to_rounding(networks, frames):
     outputs = []
     for micro in (1, None):
         nets = copy.deepcopy(networks)
-        config = OnlineConfig(update_cycles=2, threshold=1.01, micro_batch_size=micro)
+        config = OnlineConfig(
+            update_cycles=2, replay=ReplayConfig(threshold=1.01), micro_batch_size=micro
+        )
         _, results = _run(nets, frames, config)
         outputs.append((nets.state_dict(), [r.pose for r in results], results))
     assert max(r.replay_samples for r in outputs[0][2]) == 2
@@ -133,12 +140,62 @@ def test_micro_batches_equal_the_whole_batch_up_to_rounding(networks, frames):
         OnlineConfig(micro_batch_size=0)
 
 
-def test_pose_after_update_differs_from_last_cycle(networks, frames):
-    a = _run(copy.deepcopy(networks), frames[:4], FAST)[1]
-    config = OnlineConfig(update_cycles=2, threshold=1.01, pose_from="after_update")
-    b = _run(copy.deepcopy(networks), frames[:4], config)[1]
-    np.testing.assert_array_equal(a[1].pose, b[1].pose)  # no triplet yet: same forward
-    assert not np.array_equal(a[3].pose, b[3].pose)
+def _posenet_by_hand(
+    source: Networks, pose_decoder: dict[str, torch.Tensor], earlier: Frame, later: Frame
+) -> np.ndarray:
+    """``T_later_earlier`` from a fresh PoseNet forward: the source's (frozen) pose encoder with
+    the given pose-decoder weights, on the two frames (already at network resolution)."""
+    from covio.geometry import pose_vector_to_matrix
+
+    nets = copy.deepcopy(source).eval()
+    nets.pose_decoder.load_state_dict(pose_decoder)
+
+    def tensor(frame: Frame) -> torch.Tensor:
+        assert frame.image.shape == (H, W, 3)
+        return torch.from_numpy(frame.image.copy()).permute(2, 0, 1)[None].float() / 255.0
+
+    with torch.no_grad():
+        axis_angle, translation = nets.pose(tensor(earlier), tensor(later))
+    return pose_vector_to_matrix(axis_angle.double(), translation.double())[0].numpy()
+
+
+def test_output_pose_is_posenet_with_the_documented_weights(networks, frames):
+    """``last_cycle``: the current pair's pose with the weights after c − 1 of this frame's
+    updates; ``after_update``: after all c. Each checked against a PoseNet forward of its own
+    with the pose-decoder weights recorded after every optimiser step."""
+    poses, snapshots = {}, {}
+    for pose_from in ("last_cycle", "after_update"):
+        config = OnlineConfig(
+            update_cycles=2, replay=ReplayConfig(threshold=1.01), pose_from=pose_from
+        )
+        learner = Learner(copy.deepcopy(networks), config)
+        recorded: list[dict[str, torch.Tensor]] = []
+        step = learner.optimizer.step
+
+        def recording_step(*args, _step=step, _learner=learner, _recorded=recorded, **kwargs):
+            out = _step(*args, **kwargs)
+            _recorded.append(copy.deepcopy(_learner.nets.pose_decoder.state_dict()))
+            return out
+
+        learner.optimizer.step = recording_step  # type: ignore[method-assign]
+        learner.begin_sequence("test")
+        results = [learner.step(f, i) for i, f in enumerate(frames[:4])]
+        assert [r.adapted for r in results] == [False, False, True, True]
+        assert len(recorded) == 4  # two frames with a triplet, c = 2 updates each
+        poses[pose_from], snapshots[pose_from] = [r.pose for r in results], recorded
+    source_decoder = networks.pose_decoder.state_dict()
+    for pose_from in poses:  # no triplet yet: the source's PoseNet
+        expected = _posenet_by_hand(networks, source_decoder, frames[0], frames[1])
+        np.testing.assert_allclose(poses[pose_from][1], expected, atol=1e-5, rtol=0)
+    # Frame 3, c = 2: last_cycle saw its first update (snapshot 2 of 4), after_update both.
+    last = _posenet_by_hand(networks, snapshots["last_cycle"][2], frames[2], frames[3])
+    np.testing.assert_allclose(poses["last_cycle"][3], last, atol=1e-5, rtol=0)
+    after = _posenet_by_hand(networks, snapshots["after_update"][3], frames[2], frames[3])
+    np.testing.assert_allclose(poses["after_update"][3], after, atol=1e-5, rtol=0)
+    # The two modes ran the same updates; only the pose's forward pass differs.
+    for key, value in snapshots["last_cycle"][3].items():
+        torch.testing.assert_close(value, snapshots["after_update"][3][key])
+    assert np.abs(poses["last_cycle"][3] - poses["after_update"][3]).max() > 1e-4
 
 
 def _moving_frames(speeds_mps: list[float], rate_hz: float = 10.0) -> list[Frame]:
@@ -196,7 +253,9 @@ def test_only_source_and_no_replay_modes(networks, frames):
 
 
 def test_fifo_buffer_and_size(networks, frames):
-    config = OnlineConfig(update_cycles=1, threshold=1.01, buffer_size=2, policy="fifo")
+    config = OnlineConfig(
+        update_cycles=1, replay=ReplayConfig(max_size=2, threshold=1.01, policy="fifo")
+    )
     learner, results = _run(copy.deepcopy(networks), frames, config)
     assert len(learner.buffer) == 2
     assert learner.buffer.keys() == ["test/3", "test/4"]  # keys name the centre frame
@@ -335,7 +394,7 @@ def test_transfer_matrix_and_spec_parsing(networks, tmp_path):
         with pytest.raises(ValueError):
             parse_synthetic_spec(bad)
     ckpt = save_checkpoint(networks, tmp_path / "ckpt")
-    config = OnlineConfig(update_cycles=1, batch_size=2, threshold=1.01)
+    config = OnlineConfig(update_cycles=1, batch_size=2, replay=ReplayConfig(threshold=1.01))
     specs = ["synth:forest_road:seed=1:frames=5", "synth:snowy_road:seed=2:frames=5"]
     matrix = transfer_matrix(ckpt, specs, config, tmp_path / "out", lengths_m=(1.0, 2.0))
     assert matrix.t_err_percent.shape == (2, 3)
@@ -383,16 +442,74 @@ def test_demo_runs(tmp_path):
 
 
 def test_online_config_round_trips_through_json():
+    from covio.losses import LossConfig
+
+    replay = ReplayConfig(
+        max_size=None, threshold=0.9, policy="fifo", use_diversity_test=False, max_bytes=5000
+    )
     config = OnlineConfig(
         batch_size=2,
         update_cycles=3,
-        buffer_size=None,
-        policy="fifo",
+        replay=replay,
         precision="bf16",
         channels_last=False,
         compile_loss=True,
         micro_batch_size=1,
+        loss=LossConfig(velocity_weight=0.1),
     )
-    assert OnlineConfig.from_dict(config.to_dict()) == config
-    assert OnlineConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    data = config.to_dict()
+    assert data["replay"] == {
+        "max_size": None,
+        "threshold": 0.9,
+        "policy": "fifo",
+        "use_diversity_test": False,
+        "max_bytes": 5000,
+    }
+    assert not {"buffer_size", "threshold", "policy", "max_buffer_bytes"} & set(data)
+    assert "scales" not in data["loss"]  # the networks' setting, not the learner's
+    assert OnlineConfig.from_dict(data) == config
+    assert OnlineConfig.from_dict(json.loads(json.dumps(data))) == config
     assert OnlineConfig.from_dict({}) == OnlineConfig()  # settings added later read as defaults
+    assert OnlineConfig.from_dict({"replay": {"threshold": 0.5}}).replay == ReplayConfig(
+        threshold=0.5
+    )
+
+
+def test_online_config_reads_the_old_flat_form():
+    """run.json files and learner states written before ReplayConfig: flat replay settings,
+    and the loss with the networks' scales and depth range (ignored: the networks' win)."""
+    old = {
+        "adapt": True,
+        "batch_size": 2,
+        "update_cycles": 3,
+        "learning_rate": 1e-4,
+        "min_distance_m": 0.2,
+        "buffer_size": 7,
+        "threshold": 0.9,
+        "policy": "reservoir",
+        "use_diversity_test": False,
+        "max_buffer_bytes": None,
+        "jitter_replay": True,
+        "seed": 4,
+        "loss": {"scales": [0, 1, 2, 3], "min_depth_m": 0.1, "max_depth_m": None},
+    }
+    config = OnlineConfig.from_dict(json.loads(json.dumps(old)))
+    assert config.replay == ReplayConfig(
+        max_size=7, threshold=0.9, policy="reservoir", use_diversity_test=False, max_bytes=None
+    )
+    assert (config.batch_size, config.update_cycles, config.seed) == (2, 3, 4)
+    assert config == OnlineConfig(
+        batch_size=2,
+        update_cycles=3,
+        seed=4,
+        replay=ReplayConfig(7, 0.9, "reservoir", use_diversity_test=False),
+    )
+    assert OnlineConfig.from_dict({"buffer_size": None}).replay.max_size is None
+    with pytest.raises(ValueError, match="contradicts"):
+        OnlineConfig.from_dict({"threshold": 0.9, "replay": {"threshold": 0.5}})
+    with pytest.raises(ValueError, match="policy"):
+        OnlineConfig.from_dict({"policy": "lifo"})
+    with pytest.raises(TypeError, match="ReplayConfig"):
+        OnlineConfig(replay={"max_size": 3})  # type: ignore[arg-type]
+    buffer = config.make_buffer()
+    assert buffer.config == config.replay

@@ -30,6 +30,7 @@ from covio.realtime import (
 )
 from covio.realtime.learner import LearnerProcess
 from covio.realtime.playback import play
+from covio.replay import ReplayConfig
 
 H, W = 64, 192
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -373,7 +374,9 @@ def _copy(nets: Networks) -> Networks:
 
 
 def test_adapt_triplet_is_the_synchronous_step_on_the_same_triplet(nets: Networks) -> None:
-    config = OnlineConfig(update_cycles=2, batch_size=2, min_distance_m=0.3, threshold=1.01)
+    config = OnlineConfig(
+        update_cycles=2, batch_size=2, min_distance_m=0.3, replay=ReplayConfig(threshold=1.01)
+    )
     frames = _varying_speed(_frames(7), 2.0)
     kept = list(gate_sequence(frames, config.min_distance_m))
     assert 4 <= len(kept) < 7  # the gate drops some frames

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from covio.replay import DiversitySelector, ReplayBuffer, ReplaySample
+from covio.replay import DiversitySelector, ReplayBuffer, ReplayConfig, ReplaySample
 
 
 def unit(rng: np.random.Generator, n: int, d: int = 16) -> np.ndarray:
@@ -42,7 +42,7 @@ def test_selector_equals_brute_force(seed: int) -> None:
     features = centres[rng.integers(6, size=300)] + 0.25 * rng.normal(size=(300, 8))
     features /= np.linalg.norm(features, axis=1, keepdims=True)
     max_size, threshold = 10, 0.95
-    selector = DiversitySelector(max_size, threshold)
+    selector = DiversitySelector(ReplayConfig(max_size, threshold))
     expected = brute_force_stream(features, max_size, threshold)
     rejected = evicted_other = 0
     for i, f in enumerate(features):
@@ -59,7 +59,7 @@ def test_selector_equals_brute_force(seed: int) -> None:
 
 
 def test_add_rule_threshold_and_first_always_added() -> None:
-    selector = DiversitySelector(5, threshold=0.9)
+    selector = DiversitySelector(ReplayConfig(5, threshold=0.9))
     a = np.array([1.0, 0.0])
     assert selector.offer(a, "a") == (True, None)
     near = np.array([np.cos(0.3), np.sin(0.3)])  # cos 0.3 = 0.955 >= 0.9
@@ -74,7 +74,7 @@ def test_add_rule_threshold_and_first_always_added() -> None:
 
 
 def test_newcomer_most_similar_to_all_is_evicted_at_once() -> None:
-    selector = DiversitySelector(2, threshold=1.1)
+    selector = DiversitySelector(ReplayConfig(2, threshold=1.1))
     selector.offer(np.array([1.0, 0.0]), "x")
     selector.offer(np.array([0.0, 1.0]), "y")
     added, evicted = selector.offer(np.array([1.0, 1.0]), "xy")  # 0.707 to both: sum 1.41
@@ -85,16 +85,18 @@ def test_newcomer_most_similar_to_all_is_evicted_at_once() -> None:
 def test_fifo_and_reservoir_and_unlimited() -> None:
     rng = np.random.default_rng(0)
     feats = unit(rng, 50)
-    fifo = DiversitySelector(5, policy="fifo", use_diversity_test=False)
+    fifo = DiversitySelector(ReplayConfig(5, policy="fifo", use_diversity_test=False))
     for i, f in enumerate(feats):
         fifo.offer(f, i)
     assert sorted(fifo.keys()) == [45, 46, 47, 48, 49]
-    reservoir = DiversitySelector(5, policy="reservoir", use_diversity_test=False, seed=3)
+    reservoir = DiversitySelector(
+        ReplayConfig(5, policy="reservoir", use_diversity_test=False), seed=3
+    )
     for i, f in enumerate(feats):
         reservoir.offer(f, i)
         assert len(reservoir) <= 5
     assert sorted(reservoir.keys()) != [45, 46, 47, 48, 49]
-    unlimited = DiversitySelector(None, use_diversity_test=False)
+    unlimited = DiversitySelector(ReplayConfig(None, use_diversity_test=False))
     for i, f in enumerate(feats):
         unlimited.offer(f, i)
     assert len(unlimited) == 50
@@ -104,7 +106,9 @@ def test_reservoir_is_uniform() -> None:
     counts = np.zeros(20)
     feats = unit(np.random.default_rng(1), 20)
     for seed in range(2000):
-        sel = DiversitySelector(4, policy="reservoir", use_diversity_test=False, seed=seed)
+        sel = DiversitySelector(
+            ReplayConfig(4, policy="reservoir", use_diversity_test=False), seed=seed
+        )
         for i, f in enumerate(feats):
             sel.offer(f, i)
         counts[sel.keys()] += 1
@@ -125,7 +129,7 @@ def triplet(key: str, rng: np.random.Generator, feature: np.ndarray) -> ReplaySa
 
 def test_sampling_never_repeats_never_current_and_says_when_short() -> None:
     rng = np.random.default_rng(2)
-    buffer = ReplayBuffer(max_size=10, threshold=0.99)
+    buffer = ReplayBuffer(ReplayConfig(max_size=10, threshold=0.99))
     feats = unit(rng, 10)
     for i in range(10):
         buffer.offer(triplet(str(i), rng, feats[i]))
@@ -133,7 +137,7 @@ def test_sampling_never_repeats_never_current_and_says_when_short() -> None:
         draw = buffer.sample(2, exclude="3")
         keys = [s.key for s in draw.samples]
         assert len(keys) == 2 and len(set(keys)) == 2 and "3" not in keys and not draw.short
-    small = ReplayBuffer(max_size=10)
+    small = ReplayBuffer(ReplayConfig(max_size=10))
     small.offer(triplet("0", rng, feats[0]))
     small.offer(triplet("1", rng, feats[1]))
     draw = small.sample(2, exclude="1")
@@ -144,7 +148,7 @@ def test_sampling_never_repeats_never_current_and_says_when_short() -> None:
 def test_persistence_round_trip_is_exact(tmp_path) -> None:
     rng = np.random.default_rng(4)
     feats = unit(rng, 40)
-    buffer = ReplayBuffer(max_size=6, threshold=0.9, directory=tmp_path / "buf")
+    buffer = ReplayBuffer(ReplayConfig(max_size=6, threshold=0.9), directory=tmp_path / "buf")
     for i in range(25):
         buffer.offer(triplet(str(i), rng, feats[i]))
     files = sorted(p.name for p in (tmp_path / "buf" / "samples").iterdir())
@@ -179,7 +183,7 @@ def test_storage_budget_is_respected() -> None:
             triplet("0", rng, feats[0]).images
         )
     )
-    buffer = ReplayBuffer(max_size=None, threshold=1.1, max_bytes=int(one * 4.5))
+    buffer = ReplayBuffer(ReplayConfig(max_size=None, threshold=1.1, max_bytes=int(one * 4.5)))
     for i in range(30):
         buffer.offer(triplet(str(i), rng, feats[i]))
         assert buffer.stored_bytes <= one * 4.5 + 64
@@ -189,7 +193,7 @@ def test_storage_budget_is_respected() -> None:
 def test_copy_to_carries_the_buffer(tmp_path) -> None:
     rng = np.random.default_rng(6)
     feats = unit(rng, 5)
-    buffer = ReplayBuffer(max_size=5, directory=tmp_path / "a")
+    buffer = ReplayBuffer(ReplayConfig(max_size=5), directory=tmp_path / "a")
     for i in range(5):
         buffer.offer(triplet(str(i), rng, feats[i]))
     carried = buffer.copy_to(tmp_path / "b")
@@ -201,3 +205,88 @@ def test_bad_sample_images_are_rejected() -> None:
     bad = ReplaySample("x", np.zeros((2, 8, 8, 3), np.uint8), np.eye(3), np.ones(2), np.ones(4))
     with pytest.raises(ValueError, match="images must be"):
         buffer.offer(bad)
+
+
+def test_replay_config_validates_and_round_trips() -> None:
+    config = ReplayConfig(max_size=None, threshold=0.9, policy="fifo", max_bytes=1000)
+    data = config.to_dict()
+    assert data == {
+        "max_size": None,
+        "threshold": 0.9,
+        "policy": "fifo",
+        "use_diversity_test": True,
+        "max_bytes": 1000,
+    }
+    assert ReplayConfig.from_dict(data) == config
+    assert ReplayConfig.from_dict({}) == ReplayConfig()
+    assert ReplayConfig() == ReplayConfig(100, 0.95, "diversity", True, None)  # the paper's
+    assert ReplayConfig(max_size=np.int64(7)).max_size == 7  # numpy integers accepted as ints
+    with pytest.raises(ValueError, match="unknown keys"):
+        ReplayConfig.from_dict({"buffer_size": 3})
+    bad: list[dict[str, object]] = [
+        {"max_size": 0},
+        {"max_size": 2.5},
+        {"max_size": True},
+        {"max_bytes": 0},
+        {"threshold": float("nan")},
+        {"threshold": "high"},
+        {"policy": "lifo"},
+        {"use_diversity_test": 1},
+    ]
+    for kwargs in bad:
+        name = next(iter(kwargs))
+        with pytest.raises(ValueError, match=name):
+            ReplayConfig(**kwargs)  # type: ignore[arg-type]
+    with pytest.raises(TypeError, match="ReplayConfig"):
+        DiversitySelector(5)  # type: ignore[arg-type]
+
+
+def test_buffer_and_selector_use_the_config() -> None:
+    config = ReplayConfig(max_size=3, threshold=0.5, policy="fifo", use_diversity_test=False)
+    buffer = ReplayBuffer(config, seed=1)
+    assert buffer.config == config and buffer.selector.config == config
+    assert (buffer.selector.max_size, buffer.selector.threshold) == (3, 0.5)
+    assert buffer.selector.policy == "fifo" and not buffer.selector.use_diversity_test
+    assert buffer.max_bytes is None
+    rng = np.random.default_rng(7)
+    same = unit(rng, 1)[0]
+    for i in range(5):  # identical features: only admitted without the diversity test
+        buffer.offer(triplet(str(i), rng, same))
+    assert sorted(buffer.keys()) == ["2", "3", "4"]  # fifo kept the newest three
+
+
+def test_saved_format_is_version_1_and_loads_its_settings(tmp_path) -> None:
+    """The settings moved into ReplayConfig; the files keep the version-1 layout (flat settings
+    in the selector state, max_bytes at the top), so buffers saved before load unchanged."""
+    import json
+
+    rng = np.random.default_rng(8)
+    config = ReplayConfig(max_size=4, threshold=0.8, policy="reservoir", max_bytes=10**6)
+    buffer = ReplayBuffer(config, seed=2, directory=tmp_path / "buf")
+    feats = unit(rng, 6)
+    for i in range(6):
+        buffer.offer(triplet(str(i), rng, feats[i]))
+    index = json.loads((tmp_path / "buf" / "index.json").read_text())
+    assert index["version"] == 1
+    assert set(index) == {
+        "version",
+        "selector",
+        "max_bytes",
+        "next_file",
+        "sampling_rng",
+        "samples",
+    }
+    assert set(index["selector"]) == {
+        "max_size",
+        "threshold",
+        "policy",
+        "use_diversity_test",
+        "keys",
+        "arrival",
+        "arrivals",
+        "offered",
+        "rng",
+    }
+    assert (index["selector"]["max_size"], index["max_bytes"]) == (4, 10**6)
+    loaded = ReplayBuffer.load(tmp_path / "buf")
+    assert loaded.config == config and loaded.keys() == buffer.keys()

@@ -15,6 +15,10 @@ and the batch loss is ``Σ_i w_i L_i`` with per-sample weights ``w`` (default ``
   broken variant, kept behind a switch).
 * ``L_vel = mean_pairs | ‖t_pred‖ − d |`` with ``d`` the IMU distance of each pair.
 
+The scales and the depth range come from the networks (their
+:class:`~covio.models.bundle.ModelConfig`, as :class:`~covio.models.bundle.DepthOutputs`), never
+from :class:`LossConfig`, so a loss cannot disagree with the decoder it trains.
+
 What does not depend on the networks (identity losses with their noise, the target pyramid, the
 back-projection rays) is gathered by :func:`prepare_loss_context`, so a learner that runs several
 update cycles on one batch computes it once and passes it to :func:`self_supervised_loss`.
@@ -32,6 +36,7 @@ from torch import Tensor
 
 from covio.batch import CENTRE, NEXT, PREVIOUS, TripletBatch
 from covio.geometry import pixel_grid, pose_vector_to_matrix, safe_grid
+from covio.models.bundle import DepthOutputs
 from covio.models.depth import disp_to_depth
 
 __all__ = [
@@ -56,16 +61,20 @@ SSIM_C2 = 0.03**2
 
 SmoothnessMode = Literal["per_image", "reference"]
 
+# Keys of LossConfig dicts written before the scales and the depth range moved to the networks.
+_FORMER_KEYS = ("scales", "min_depth_m", "max_depth_m")
+
 
 @dataclass(frozen=True)
 class LossConfig:
     """Loss weights and settings (defaults: the paper's).
 
+    The scales and the depth range are the networks' (:class:`~covio.models.bundle.DepthOutputs`
+    passed to the loss functions), not settings of the loss.
+
     Attributes:
-        scales: disparity scales used (must match the decoder's outputs, in the same order).
         smoothness_weight: γ.
         velocity_weight: λ (0 disables the velocity term).
-        min_depth_m, max_depth_m: depth range for the disparity → depth conversion.
         automask: include the identity losses in the per-pixel minimum.
         tie_noise_std: std of the noise added to the identity losses.
         ssim_weight: α of ``α·SSIM + (1 − α)·L1``.
@@ -73,11 +82,8 @@ class LossConfig:
             implementation's flattened-tensor indexing, for comparisons only).
     """
 
-    scales: tuple[int, ...] = (0, 1, 2, 3)
     smoothness_weight: float = 1e-3
     velocity_weight: float = 0.05
-    min_depth_m: float = 0.1
-    max_depth_m: float | None = None
     automask: bool = True
     tie_noise_std: float = 1e-5
     ssim_weight: float = 0.85
@@ -85,10 +91,12 @@ class LossConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LossConfig:
-        """From :func:`dataclasses.asdict` output read back from JSON (lists become tuples)."""
+        """From :func:`dataclasses.asdict` output read back from JSON."""
         data = dict(data)
-        if "scales" in data:
-            data["scales"] = tuple(data["scales"])
+        # Written before the networks became the one source of the scales and the depth range
+        # (run.json files, learner states, pretraining configs): the networks' values win.
+        for key in _FORMER_KEYS:
+            data.pop(key, None)
         return cls(**data)
 
 
@@ -239,11 +247,20 @@ def prepare_loss_context(
     config: LossConfig,
     generator: torch.Generator | None = None,
     *,
+    depth_outputs: DepthOutputs,
     fused: bool = True,
 ) -> LossContext:
-    """The network-independent parts of the loss for ``batch`` (see :class:`LossContext`);
-    ``fused``: for the fused loss (adds the target's SSIM statistics), see
-    :func:`self_supervised_loss`."""
+    """The network-independent parts of the loss for ``batch`` (see :class:`LossContext`).
+
+    Args:
+        batch: the triplets.
+        config: the loss settings (auto-mask, tie noise, SSIM weight).
+        generator: random source of the tie noise.
+        depth_outputs: the networks' scales (``nets.config.depth_outputs``): one target and
+            mask per scale.
+        fused: for the fused loss (adds the target's SSIM statistics), see
+            :func:`self_supervised_loss`.
+    """
     h, w = batch.height, batch.width
     with torch.no_grad():
         identity = (
@@ -258,7 +275,7 @@ def prepare_loss_context(
     grid = pixel_grid(h, w, dtype=batch.images.dtype, device=batch.images.device)
     rays = torch.linalg.inv(batch.intrinsics) @ grid
     targets, masks = [], []
-    for s in config.scales:
+    for s in depth_outputs.scales:
         size = (h // 2**s, w // 2**s)
         target = batch.target
         targets.append(target if s == 0 else F.interpolate(target, size=size, mode="area"))
@@ -643,9 +660,11 @@ class LossTerms:
     per_scale_photometric: list[Tensor]
 
 
-def _depth_for_warp(full_disp: Tensor, config: LossConfig) -> Tensor:
+def _depth_for_warp(full_disp: Tensor, outputs: DepthOutputs) -> Tensor:
     # A sigmoid that underflows to 0 would give infinite depth and NaN gradients.
-    return disp_to_depth(full_disp.clamp_min(MIN_DISPARITY), config.min_depth_m, config.max_depth_m)
+    return disp_to_depth(
+        full_disp.clamp_min(MIN_DISPARITY), outputs.min_depth_m, outputs.max_depth_m
+    )
 
 
 def _photometric_one_scale(
@@ -657,9 +676,10 @@ def _photometric_one_scale(
     context: LossContext,
     pixel_mask: Tensor | None,
     config: LossConfig,
+    outputs: DepthOutputs,
 ) -> Tensor:
     """The reference formulation: one scale's ``(B, 1, H, W)`` upsampled disparity → ``(B,)``."""
-    depth = _depth_for_warp(full_disp, config)
+    depth = _depth_for_warp(full_disp, outputs)
     warped = warp_sources(sources, depth, transforms, intrinsics, context.rays)
     losses = _pairwise_reprojection(warped, target, config.ssim_weight, fused=False)
     if context.identity is not None:
@@ -677,12 +697,13 @@ def _photometric_all_scales(
     context: LossContext,
     pixel_mask: Tensor | None,
     config: LossConfig,
+    outputs: DepthOutputs,
     compiled: bool = False,
 ) -> Tensor:
     """All ``n`` scales in one batched warp and SSIM: upsampled disparities → ``(n, B)``."""
     n, b = len(full_disps), target.shape[0]
     h, w = target.shape[-2:]
-    depth = _depth_for_warp(torch.cat(full_disps, 0), config)  # (n·B, 1, H, W), scale-major
+    depth = _depth_for_warp(torch.cat(full_disps, 0), outputs)  # (n·B, 1, H, W), scale-major
     warped = warp_sources(
         sources.repeat(n, 1, 1, 1, 1),
         depth,
@@ -712,6 +733,7 @@ def self_supervised_loss(
     translation: Tensor,
     config: LossConfig = LossConfig(),
     *,
+    depth_outputs: DepthOutputs,
     context: LossContext | None = None,
     sample_weights: Tensor | None = None,
     generator: torch.Generator | None = None,
@@ -727,13 +749,16 @@ def self_supervised_loss(
     Args:
         batch: the triplets (losses use ``batch.images``, never the augmented copies).
         disparities: the depth decoder's outputs for the centre frames, one
-            ``(B, 1, H/2^s, W/2^s)`` per scale of ``config.scales``.
+            ``(B, 1, H/2^s, W/2^s)`` per scale of ``depth_outputs.scales``.
         axis_angle, translation: ``(B, 2, 3)`` PoseNet outputs for the pairs
             ``(previous, centre)`` and ``(centre, next)``, each fed in temporal order, so pair
             ``p`` parameterises ``T_later_earlier``.
         config: weights and settings.
-        context: the output of :func:`prepare_loss_context` for this batch; computed here when
-            omitted (pass it to reuse identity losses across update cycles).
+        depth_outputs: the networks' scales and depth range (``nets.config.depth_outputs``):
+            which scale each disparity is, and how disparity becomes depth for the warp.
+        context: the output of :func:`prepare_loss_context` for this batch (with the same
+            ``depth_outputs``); computed here when omitted (pass it to reuse identity losses
+            across update cycles).
         sample_weights: optional ``(B,)`` weights of the per-sample losses (default ``1/B``).
         generator: random source of the tie noise when ``context`` is computed here.
         fused: all scales' warps, SSIMs and minima in one batched pass, with the target's SSIM
@@ -749,12 +774,16 @@ def self_supervised_loss(
         :class:`LossTerms`.
     """
     b, h, w = batch.batch_size, batch.height, batch.width
-    if len(disparities) != len(config.scales):
+    scales = depth_outputs.scales
+    if len(disparities) != len(scales):
         raise ValueError(
-            f"disparities: expected {len(config.scales)} scales {config.scales}, "
-            f"got {len(disparities)}"
+            f"disparities: expected {len(scales)} scales {scales}, got {len(disparities)}"
         )
-    for s, disp in zip(config.scales, disparities, strict=True):
+    if context is not None and len(context.targets) != len(scales):
+        raise ValueError(
+            f"context: prepared for {len(context.targets)} scales, the networks have {scales}"
+        )
+    for s, disp in zip(scales, disparities, strict=True):
         want = (b, 1, h // 2**s, w // 2**s)
         if tuple(disp.shape) != want:
             raise ValueError(f"disparities[scale {s}]: expected {want}, got {tuple(disp.shape)}")
@@ -769,7 +798,9 @@ def self_supervised_loss(
     disparities = [d.to(dtype) for d in disparities]
     axis_angle, translation = axis_angle.to(dtype), translation.to(dtype)
     if context is None:
-        context = prepare_loss_context(batch, config, generator, fused=fused)
+        context = prepare_loss_context(
+            batch, config, generator, depth_outputs=depth_outputs, fused=fused
+        )
 
     transforms = torch.stack(
         [
@@ -783,9 +814,9 @@ def self_supervised_loss(
     pixel_mask = None if context.masks is None else context.masks[0]
     upsampled = [
         disp if s == 0 else F.interpolate(disp, size=(h, w), mode="bilinear", align_corners=False)
-        for s, disp in zip(config.scales, disparities, strict=True)
+        for s, disp in zip(scales, disparities, strict=True)
     ]
-    n = len(config.scales)
+    n = len(scales)
     if fused:
         per_scale_pr = _photometric_all_scales(
             upsampled,
@@ -796,18 +827,27 @@ def self_supervised_loss(
             context,
             pixel_mask,
             config,
+            depth_outputs,
             compiled,
         ).unbind(0)
     else:
         per_scale_pr = tuple(
             _photometric_one_scale(
-                disp, sources, target, transforms, batch.intrinsics, context, pixel_mask, config
+                disp,
+                sources,
+                target,
+                transforms,
+                batch.intrinsics,
+                context,
+                pixel_mask,
+                config,
+                depth_outputs,
             )
             for disp in upsampled
         )
     per_scale_sm: list[Tensor] = []
     per_scale_total: list[Tensor] = []
-    for index, (s, disp) in enumerate(zip(config.scales, disparities, strict=True)):
+    for index, (s, disp) in enumerate(zip(scales, disparities, strict=True)):
         sm = smoothness_loss(
             disp,
             context.targets[index],

@@ -78,8 +78,8 @@ from covio.data.gating import DistanceGate
 from covio.data.resize import resize_frame
 from covio.geometry import pose_vector_to_matrix
 from covio.losses import LossConfig, LossTerms, prepare_loss_context, self_supervised_loss
-from covio.models.bundle import ModelConfig, Networks
-from covio.replay import Policy, ReplayBuffer, ReplaySample
+from covio.models.bundle import Networks
+from covio.replay import ReplayBuffer, ReplayConfig, ReplaySample
 
 __all__ = [
     "Learner",
@@ -87,7 +87,6 @@ __all__ = [
     "StepResult",
     "buffer_feature",
     "freeze_for_adaptation",
-    "loss_config_for",
     "run_sequence",
 ]
 
@@ -104,11 +103,8 @@ class OnlineConfig:
         update_cycles: ``c``, optimiser steps per kept frame.
         learning_rate: Adam learning rate of the decoders.
         min_distance_m: IMU distance gate between kept frames, metres.
-        buffer_size: replay buffer capacity ``N`` (``None``: unlimited).
-        threshold: diversity threshold ``θ`` on the cosine similarity.
-        policy: eviction policy of the buffer (``"diversity"``, ``"fifo"``, ``"reservoir"``).
-        use_diversity_test: apply the threshold test before admitting a triplet.
-        max_buffer_bytes: optional storage budget of the buffer (compressed images).
+        replay: the replay buffer's settings (capacity ``N``, threshold ``θ``, policy,
+            diversity test, storage budget; :class:`covio.replay.ReplayConfig`).
         jitter_replay: colour-jitter the replay samples (per sample).
         pose_from: which forward pass gives the output pose (see the module docstring).
         straightforward: the reference implementation's workload: recompute everything in every
@@ -128,7 +124,7 @@ class OnlineConfig:
             the same up to float rounding; one sample at a time keeps a third of the
             activations of b = 3 in memory.
         seed: seeds the jitter, the tie noise and the buffer's sampling.
-        loss: loss weights and settings (scales and depth range must match the networks).
+        loss: loss weights and settings (the scales and the depth range are the networks').
     """
 
     adapt: bool = True
@@ -136,11 +132,7 @@ class OnlineConfig:
     update_cycles: int = 5
     learning_rate: float = 1e-4
     min_distance_m: float = 0.2
-    buffer_size: int | None = 100
-    threshold: float = 0.95
-    policy: Policy = "diversity"
-    use_diversity_test: bool = True
-    max_buffer_bytes: int | None = None
+    replay: ReplayConfig = field(default_factory=ReplayConfig)
     jitter_replay: bool = True
     pose_from: PoseFrom = "last_cycle"
     straightforward: bool = False
@@ -163,32 +155,53 @@ class OnlineConfig:
         if self.micro_batch_size is not None and self.micro_batch_size < 1:
             raise ValueError(f"micro_batch_size must be >= 1, got {self.micro_batch_size}")
         check_precision_name(self.precision)
+        if not isinstance(self.replay, ReplayConfig):
+            raise TypeError(f"replay: expected a ReplayConfig, got {type(self.replay).__name__}")
+        if not isinstance(self.loss, LossConfig):
+            raise TypeError(f"loss: expected a LossConfig, got {type(self.loss).__name__}")
 
     @property
     def uses_replay(self) -> bool:
         return self.adapt and self.batch_size > 1
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready, with ``replay`` and ``loss`` as nested dicts."""
         d = dataclasses.asdict(self)
-        d["loss"]["scales"] = list(self.loss.scales)
+        d["replay"] = self.replay.to_dict()
         return d
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> OnlineConfig:
+        """From :meth:`to_dict` output, or from the flat form written before the replay settings
+        became :class:`~covio.replay.ReplayConfig` (``buffer_size``, ``threshold``, ``policy``,
+        ``use_diversity_test``, ``max_buffer_bytes`` at the top level: old ``run.json`` files
+        and learner states). Missing settings take their defaults."""
         data = dict(data)
         loss = LossConfig.from_dict(data.pop("loss", {}))
-        return cls(**data, loss=loss)
+        replay = dict(data.pop("replay", {}))
+        for old, new in _FLAT_REPLAY_KEYS.items():
+            if old in data:
+                value = data.pop(old)
+                if new in replay and replay[new] != value:
+                    raise ValueError(
+                        f"online config: {old}={value!r} contradicts replay.{new}={replay[new]!r}"
+                    )
+                replay[new] = value
+        return cls(**data, replay=ReplayConfig.from_dict(replay), loss=loss)
 
     def make_buffer(self) -> ReplayBuffer:
         """An empty replay buffer with this configuration's settings (in memory)."""
-        return ReplayBuffer(
-            self.buffer_size,
-            self.threshold,
-            policy=self.policy,
-            use_diversity_test=self.use_diversity_test,
-            max_bytes=self.max_buffer_bytes,
-            seed=self.seed,
-        )
+        return ReplayBuffer(self.replay, seed=self.seed)
+
+
+# The flat OnlineConfig keys of the replay settings before ReplayConfig, and their new names.
+_FLAT_REPLAY_KEYS = {
+    "buffer_size": "max_size",
+    "threshold": "threshold",
+    "policy": "policy",
+    "use_diversity_test": "use_diversity_test",
+    "max_buffer_bytes": "max_bytes",
+}
 
 
 @dataclass
@@ -283,18 +296,6 @@ class StepResult:
         }
 
 
-def loss_config_for(model: ModelConfig, **overrides: Any) -> LossConfig:
-    """The paper's loss settings with the scales and depth range of ``model``."""
-    return LossConfig(
-        **{
-            "scales": model.scales,
-            "min_depth_m": model.min_depth_m,
-            "max_depth_m": model.max_depth_m,
-            **overrides,
-        }
-    )
-
-
 def freeze_for_adaptation(nets: Networks) -> list[nn.Parameter]:
     """Freeze both encoders and every batch-norm parameter, put batch norm in eval mode, and
     return the parameters that still learn (the decoders', minus any batch norm)."""
@@ -365,14 +366,8 @@ class Learner:
         check_precision(config.precision, self.device)
         self.nets.to(self.device)
         set_memory_format(self.nets, config.channels_last)
-        model = networks.config
-        ours = (tuple(config.loss.scales), config.loss.min_depth_m, config.loss.max_depth_m)
-        theirs = (tuple(model.scales), model.min_depth_m, model.max_depth_m)
-        if ours != theirs:
-            raise ValueError(
-                f"loss scales and depth range {ours} differ from the networks' {theirs} "
-                "(see loss_config_for)"
-            )
+        # The loss's scales and depth range: the networks' own, so they cannot disagree.
+        self.depth_outputs = networks.config.depth_outputs
         self.height, self.width = networks.config.height, networks.config.width
         self.parameters = freeze_for_adaptation(self.nets)
         self.optimizer = torch.optim.Adam(self.parameters, lr=config.learning_rate)
@@ -658,7 +653,9 @@ class Learner:
                     depth_features = current_depth_features
                 first, second = self._pairs(net_images)
                 pose_feature = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
-            context = prepare_loss_context(batch, self.config.loss, self.generator)
+            context = prepare_loss_context(
+                batch, self.config.loss, self.generator, depth_outputs=self.depth_outputs
+            )
         seconds["encode"] = time.perf_counter() - t0
         t1 = time.perf_counter()
 
@@ -714,7 +711,13 @@ class Learner:
                 axis_angle, translation = self.nets.pose(first, second)
             self.generator.set_state(noise_state)
             contexts.append(
-                prepare_loss_context(batch, self.config.loss, self.generator, fused=False)
+                prepare_loss_context(
+                    batch,
+                    self.config.loss,
+                    self.generator,
+                    depth_outputs=self.depth_outputs,
+                    fused=False,
+                )
             )
             return disparities, self._split_pose(axis_angle, b), self._split_pose(translation, b)
 
@@ -760,6 +763,7 @@ class Learner:
                     axis_angle,
                     translation,
                     self.config.loss,
+                    depth_outputs=self.depth_outputs,
                     context=ctx if whole or ctx is None else ctx.rows(rows),
                     sample_weights=weights[rows],
                     fused=not self.config.straightforward,

@@ -72,7 +72,9 @@ class PretrainConfig:
     Attributes:
         domains, frames, seeds: synthetic source sequences, one per (domain, seed), of
             ``frames`` frames each (used when no sequences are passed to :func:`pretrain`).
-        height, width, backbone: network resolution and encoder.
+        height, width, backbone, scales, min_depth_m, max_depth_m: the networks to train
+            (:class:`~covio.models.bundle.ModelConfig`, built by :meth:`model_config`; the loss
+            takes its scales and depth range from the networks).
         epochs, batch_size: per process; the global batch is ``batch_size × WORLD_SIZE``.
         learning_rate, lr_step_epochs, lr_gamma: Adam with a StepLR schedule.
         min_distance_m: frames closer than this by the IMU are skipped when forming triplets.
@@ -91,6 +93,7 @@ class PretrainConfig:
         channels_last: networks and inputs in channels-last memory order (faster on the CPU).
         compile_loss: the loss's SSIM kernels through ``torch.compile``
             (:func:`covio.losses.self_supervised_loss`).
+        loss: the loss's weights and settings.
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -99,6 +102,9 @@ class PretrainConfig:
     height: int = 96
     width: int = 320
     backbone: str = "resnet18"
+    scales: tuple[int, ...] = (0, 1, 2, 3)
+    min_depth_m: float = 0.1
+    max_depth_m: float | None = None
     epochs: int = 20
     batch_size: int = 4
     learning_rate: float = 1e-4
@@ -121,13 +127,14 @@ class PretrainConfig:
         check_precision_name(self.precision)
 
     def model_config(self) -> ModelConfig:
+        """The architecture of the networks this run trains (and saves in its checkpoints)."""
         return ModelConfig(
             backbone=self.backbone,
             height=self.height,
             width=self.width,
-            scales=self.loss.scales,
-            min_depth_m=self.loss.min_depth_m,
-            max_depth_m=self.loss.max_depth_m,
+            scales=self.scales,
+            min_depth_m=self.min_depth_m,
+            max_depth_m=self.max_depth_m,
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -135,9 +142,16 @@ class PretrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> PretrainConfig:
+        """From :meth:`to_dict` output read back from JSON. Configurations written before the
+        architecture left the loss settings keep ``scales``, ``min_depth_m`` and
+        ``max_depth_m`` under ``loss``: they defined the trained networks, so they move here."""
         data = dict(data)
-        loss = LossConfig.from_dict(data.pop("loss", {}))
-        for key in ("domains", "seeds"):
+        loss_data = dict(data.pop("loss", {}))
+        for key in ("scales", "min_depth_m", "max_depth_m"):
+            if key in loss_data:
+                data.setdefault(key, loss_data.pop(key))
+        loss = LossConfig.from_dict(loss_data)
+        for key in ("domains", "seeds", "scales"):
             if key in data:
                 data[key] = tuple(data[key])
         return cls(**data, loss=loss)
@@ -489,6 +503,7 @@ def _train_epoch(
             axis_angle,
             translation,
             config.loss,
+            depth_outputs=nets.config.depth_outputs,
             generator=generator,
             compiled=config.compile_loss,
         )
@@ -638,13 +653,10 @@ def evaluate(
     """Depth metrics (with and without median scaling), pose errors and the photometric loss of
     ``nets`` on a triplet data set with ground truth (eval mode, no augmentation).
 
-    Pose: PoseNet on each (centre, next) pair against the ground truth ``T_next_centre``.
+    Pose: PoseNet on each (centre, next) pair against the ground truth ``T_next_centre``. The
+    loss (default settings unless ``loss_config``) uses the networks' scales and depth range.
     """
-    loss_config = loss_config or LossConfig(
-        scales=nets.config.scales,
-        min_depth_m=nets.config.min_depth_m,
-        max_depth_m=nets.config.max_depth_m,
-    )
+    loss_config = loss_config or LossConfig()
     was_training = nets.training
     nets.eval()
     device = next(nets.parameters()).device
@@ -656,7 +668,13 @@ def evaluate(
         batch = dataset.batch(range(start, min(n, start + batch_size))).to(device)
         disps, axis_angle, translation = forward(batch.images)
         terms = self_supervised_loss(
-            batch, disps, axis_angle, translation, loss_config, generator=generator
+            batch,
+            disps,
+            axis_angle,
+            translation,
+            loss_config,
+            depth_outputs=nets.config.depth_outputs,
+            generator=generator,
         )
         photometric.append(terms.photometric.cpu())
         if batch.depth_m is not None:

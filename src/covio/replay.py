@@ -15,6 +15,9 @@ Rules (the paper's, as defaults):
   global-average-pooled and L2-normalised; similarity is the cosine (a dot product here).
 * Add the newcomer iff its maximum similarity to the buffer is below ``threshold`` (0.95); the
   first one is always added.
+The settings are one record, :class:`ReplayConfig` (capacity, threshold, policy, diversity
+test, storage budget), taken by both layers and by :class:`covio.online.OnlineConfig`.
+
 * When the buffer would exceed ``max_size``, remove ``argmax_i sum_{j != i} sim(i, j)`` over the
   buffer *including* the newcomer — which may itself be removed at once. Ties go to the oldest.
 * The pairwise similarity matrix and its row sums are kept up to date incrementally: an offer
@@ -27,8 +30,11 @@ and ``use_diversity_test=False`` (every newcomer is a candidate).
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
+import math
+import numbers
 import shutil
 from collections.abc import Hashable
 from dataclasses import dataclass, field
@@ -40,44 +46,98 @@ from PIL import Image
 
 from covio.io import atomic_write, atomic_write_bytes, atomic_write_text
 
-__all__ = ["DiversitySelector", "ReplayBuffer", "ReplaySample", "SampleDraw"]
+__all__ = [
+    "POLICIES",
+    "DiversitySelector",
+    "ReplayBuffer",
+    "ReplayConfig",
+    "ReplaySample",
+    "SampleDraw",
+]
 
 Policy = Literal["diversity", "fifo", "reservoir"]
+POLICIES: tuple[Policy, ...] = ("diversity", "fifo", "reservoir")
 BUFFER_FORMAT_VERSION = 1
 
 
+@dataclass(frozen=True)
+class ReplayConfig:
+    """Settings of the replay buffer (defaults: the paper's).
+
+    Attributes:
+        max_size: capacity ``N`` in samples (``None``: unlimited, for ablations).
+        threshold: diversity threshold ``θ``: a newcomer is admitted only if its maximum cosine
+            similarity to the kept features is below it (above 1 admits everything).
+        policy: eviction rule when over capacity: ``"diversity"`` (the paper's: the sample with
+            the largest similarity sum), ``"fifo"`` (the oldest) or ``"reservoir"`` (reservoir
+            sampling).
+        use_diversity_test: apply the threshold test before admitting a newcomer.
+        max_bytes: optional storage budget of :class:`ReplayBuffer`: the compressed size of all
+            stored images in bytes; samples are evicted by the policy's rule until it holds
+            (``None``: no budget; :class:`DiversitySelector` ignores it).
+
+    The random seed is not a setting here: it is passed next to the configuration (one seed
+    per learner, :attr:`covio.online.OnlineConfig.seed`).
+    """
+
+    max_size: int | None = 100
+    threshold: float = 0.95
+    policy: Policy = "diversity"
+    use_diversity_test: bool = True
+    max_bytes: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("max_size", "max_bytes"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+                raise ValueError(f"{name}: expected an integer or None, got {value!r}")
+            if value < 1:
+                raise ValueError(f"{name}: must be >= 1 or None, got {value}")
+            object.__setattr__(self, name, int(value))
+        if isinstance(self.threshold, bool) or not isinstance(self.threshold, numbers.Real):
+            raise ValueError(f"threshold: expected a number, got {self.threshold!r}")
+        if not math.isfinite(self.threshold):
+            raise ValueError(f"threshold: must be finite, got {self.threshold}")
+        object.__setattr__(self, "threshold", float(self.threshold))
+        if not isinstance(self.use_diversity_test, bool):
+            raise ValueError(
+                f"use_diversity_test: expected a bool, got {self.use_diversity_test!r}"
+            )
+        if self.policy not in POLICIES:
+            raise ValueError(f"policy: unknown {self.policy!r}; choose one of {list(POLICIES)}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (plain numbers, strings, booleans and ``None``)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> ReplayConfig:
+        """From :meth:`to_dict` output; missing keys take their defaults, unknown ones fail."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"replay config: unknown keys {unknown}")
+        return cls(**data)
+
+
 class DiversitySelector:
-    """Keeps at most ``max_size`` keys whose features are as mutually dissimilar as possible.
+    """Keeps at most ``config.max_size`` keys whose features are as mutually dissimilar as
+    possible.
 
     Args:
-        max_size: maximum number of kept keys; ``None`` for unlimited (ablations).
-        threshold: a newcomer is admitted only if its maximum cosine similarity to every kept
-            feature is below this (ignored with ``use_diversity_test=False``).
-        policy: eviction rule when over size: ``"diversity"`` (paper), ``"fifo"`` or
-            ``"reservoir"``.
-        use_diversity_test: apply the threshold test before admitting a newcomer.
+        config: capacity, threshold, policy and diversity test (:class:`ReplayConfig`; its
+            ``max_bytes`` is the buffer's business and ignored here).
         seed: random seed of the reservoir policy.
 
     Features are L2-normalised on entry (a zero vector is rejected).
     """
 
-    def __init__(
-        self,
-        max_size: int | None = 100,
-        threshold: float = 0.95,
-        *,
-        policy: Policy = "diversity",
-        use_diversity_test: bool = True,
-        seed: int = 0,
-    ) -> None:
-        if max_size is not None and max_size < 1:
-            raise ValueError(f"max_size must be >= 1 or None, got {max_size}")
-        if policy not in ("diversity", "fifo", "reservoir"):
-            raise ValueError(f"unknown policy {policy!r}")
-        self.max_size = max_size
-        self.threshold = float(threshold)
-        self.policy: Policy = policy
-        self.use_diversity_test = use_diversity_test
+    def __init__(self, config: ReplayConfig = ReplayConfig(), *, seed: int = 0) -> None:
+        if not isinstance(config, ReplayConfig):
+            raise TypeError(f"config: expected a ReplayConfig, got {type(config).__name__}")
+        self.config = config
         self._rng = np.random.default_rng(seed)
         self._keys: list[Hashable] = []
         self._arrival: list[int] = []  # arrival counter of each slot (oldest = smallest)
@@ -87,6 +147,23 @@ class DiversitySelector:
         self._count = 0  # slots in use
         self._offered = 0  # newcomers that passed the diversity test (reservoir's n)
         self._arrivals = 0
+
+    # --- settings -----------------------------------------------------------------------------
+    @property
+    def max_size(self) -> int | None:
+        return self.config.max_size
+
+    @property
+    def threshold(self) -> float:
+        return self.config.threshold
+
+    @property
+    def policy(self) -> Policy:
+        return self.config.policy
+
+    @property
+    def use_diversity_test(self) -> bool:
+        return self.config.use_diversity_test
 
     # --- queries ------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -233,7 +310,9 @@ class DiversitySelector:
 
     # --- persistence --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly (arrays stay numpy arrays)."""
+        """Everything needed to continue exactly (arrays stay numpy arrays). The settings are
+        flat keys (``max_size``, ``threshold``, ``policy``, ``use_diversity_test``), the saved
+        format since version 1."""
         n = self._count
         return {
             "max_size": self.max_size,
@@ -253,10 +332,12 @@ class DiversitySelector:
     @classmethod
     def from_state_dict(cls, state: dict[str, Any]) -> DiversitySelector:
         sel = cls(
-            state["max_size"],
-            state["threshold"],
-            policy=state["policy"],
-            use_diversity_test=state["use_diversity_test"],
+            ReplayConfig(
+                max_size=state["max_size"],
+                threshold=state["threshold"],
+                policy=state["policy"],
+                use_diversity_test=state["use_diversity_test"],
+            )
         )
         features = np.asarray(state["features"], dtype=np.float64)
         n = len(state["keys"])
@@ -332,11 +413,9 @@ class ReplayBuffer:
     """CoVIO's replay buffer of triplets (see the module docstring for the rules).
 
     Args:
-        max_size: maximum number of samples (default 100); ``None`` for unlimited.
-        threshold: diversity threshold on the cosine similarity (default 0.95).
-        policy, use_diversity_test, seed: see :class:`DiversitySelector`.
-        max_bytes: optional storage budget: the compressed size of all stored images; samples
-            are evicted by the policy's rule until it holds.
+        config: capacity, threshold, policy, diversity test and storage budget
+            (:class:`ReplayConfig`).
+        seed: seeds the reservoir policy and the sampling.
         directory: where the buffer persists itself (``None``: memory only). Each added sample
             is written at once as ``samples/<n>.png`` (the three frames stacked vertically,
             lossless) and ``index.json`` + ``selector.npz`` are rewritten atomically, so a crash
@@ -347,19 +426,12 @@ class ReplayBuffer:
 
     def __init__(
         self,
-        max_size: int | None = 100,
-        threshold: float = 0.95,
+        config: ReplayConfig = ReplayConfig(),
         *,
-        policy: Policy = "diversity",
-        use_diversity_test: bool = True,
-        max_bytes: int | None = None,
         seed: int = 0,
         directory: str | Path | None = None,
     ) -> None:
-        self.selector = DiversitySelector(
-            max_size, threshold, policy=policy, use_diversity_test=use_diversity_test, seed=seed
-        )
-        self.max_bytes = max_bytes
+        self.selector = DiversitySelector(config, seed=seed)
         self._samples: dict[str, ReplaySample] = {}
         self._files: dict[str, str] = {}
         self._sizes: dict[str, int] = {}
@@ -367,6 +439,15 @@ class ReplayBuffer:
         self._removed_files: list[str] = []
         self._rng = np.random.default_rng([seed, 1])
         self.directory = None if directory is None else Path(directory)
+
+    @property
+    def config(self) -> ReplayConfig:
+        """The buffer's settings (the selector's, which holds them)."""
+        return self.selector.config
+
+    @property
+    def max_bytes(self) -> int | None:
+        return self.config.max_bytes
 
     def __len__(self) -> int:
         return len(self.selector)
@@ -520,14 +601,10 @@ class ReplayBuffer:
             state["row_sums"] = arrays["row_sums"]
             sample_features = arrays["sample_features"]
         sel = DiversitySelector.from_state_dict(state)
-        buf = cls(
-            sel.max_size,
-            sel.threshold,
-            policy=sel.policy,
-            use_diversity_test=sel.use_diversity_test,
-        )
+        # The budget is stored next to the selector's settings (format version 1).
+        sel.config = dataclasses.replace(sel.config, max_bytes=index["max_bytes"])
+        buf = cls(sel.config)
         buf.selector = sel
-        buf.max_bytes = index["max_bytes"]
         buf._next_file = int(index["next_file"])
         buf._rng.bit_generator.state = index["sampling_rng"]
         by_key = {e["key"]: e for e in index["samples"]}

@@ -63,7 +63,17 @@ def test_convert_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
 
 
 def test_infer_writes_depth_and_pose(tmp_path: Path) -> None:
-    save_checkpoint(Networks(ModelConfig(height=64, width=96)), tmp_path / "ckpt")
+    from covio.models.pose import POSE_SCALE
+
+    nets = Networks(ModelConfig(height=64, width=96))
+    # A clear motion (0.5 m forward, a few degrees of rotation) for any input, so that the
+    # pose and its inverse differ in both rotation and translation.
+    nets.initialise_heads(initial_depth_m=None, initial_forward_m=0.5)
+    with torch.no_grad():
+        nets.pose_decoder.pose_2.bias.view(-1, 6)[:, :3] = (
+            torch.tensor([0.05, -0.08, 0.03]) / POSE_SCALE
+        )
+    save_checkpoint(nets, tmp_path / "ckpt")
     rng = np.random.default_rng(0)
     for name in ("a.png", "b.png"):
         Image.fromarray(rng.integers(0, 255, (50, 120, 3), dtype=np.uint8)).save(tmp_path / name)
@@ -89,3 +99,20 @@ def test_infer_writes_depth_and_pose(tmp_path: Path) -> None:
     assert Image.open(out / "disparity.png").size == (96, 64)
     pose = np.loadtxt(out / "pose.txt")
     assert pose.shape == (4, 4) and np.allclose(pose[3], [0, 0, 0, 1])
+    # Against PoseNet run here: it gives T_b_a (maps points from camera a to camera b); the
+    # file holds the second camera's pose in the first's frame, T_a_b = inverse(T_b_a).
+    from covio.geometry import pose_vector_to_matrix
+
+    nets = load_checkpoint(tmp_path / "ckpt").eval()
+
+    def image(name: str) -> torch.Tensor:
+        rgb = Image.open(tmp_path / name).convert("RGB").resize((96, 64), Image.Resampling.BILINEAR)
+        return torch.from_numpy(np.asarray(rgb).copy()).permute(2, 0, 1)[None].float() / 255.0
+
+    with torch.no_grad():
+        axis_angle, translation = nets.pose(image("a.png"), image("b.png"))
+    T_b_a = pose_vector_to_matrix(axis_angle.double(), translation.double())[0].numpy()
+    assert np.linalg.norm(T_b_a[:3, 3]) > 0.4  # a motion, so the two conventions differ
+    np.testing.assert_allclose(pose, np.linalg.inv(T_b_a), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(pose @ T_b_a, np.eye(4), atol=1e-5, rtol=0)
+    assert not np.allclose(pose, T_b_a, atol=1e-4)

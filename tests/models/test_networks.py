@@ -101,7 +101,12 @@ def test_gradient_reaches_only_the_modules_it_should() -> None:
         aa0, t0 = nets.pose(images[:, 0], images[:, 1])
         aa1, t1 = nets.pose(images[:, 1], images[:, 2])
         terms = self_supervised_loss(
-            batch, disps, torch.stack([aa0, aa1], 1), torch.stack([t0, t1], 1), config
+            batch,
+            disps,
+            torch.stack([aa0, aa1], 1),
+            torch.stack([t0, t1], 1),
+            config,
+            depth_outputs=nets.config.depth_outputs,
         )
         terms.total.backward()
         out = {}
@@ -120,7 +125,6 @@ def test_gradient_reaches_only_the_modules_it_should() -> None:
             smoothness_weight=0.0,
             ssim_weight=0.0,
             automask=False,
-            scales=(0, 1, 2, 3),
         )
     )
     assert only_velocity["pose_encoder"] and only_velocity["pose_decoder"]

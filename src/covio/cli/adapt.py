@@ -11,9 +11,8 @@ from pathlib import Path
 from covio.cli.data import add_source_options, source_options
 from covio.cli.options import add_device_options, resolve_device_option
 from covio.evaluation.kitti import parse_lengths
-from covio.losses import LossConfig
-from covio.models.bundle import ModelConfig
-from covio.online import OnlineConfig, loss_config_for
+from covio.online import OnlineConfig
+from covio.replay import POLICIES, ReplayConfig
 
 SPEC_HELP = (
     "sequences in order: synth:DOMAIN[:seed=S][:frames=N] (built-in synthetic world, default "
@@ -25,6 +24,7 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     """The learner's settings (:class:`covio.online.OnlineConfig`) as options, with
     ``--device`` and ``--precision``."""
     d = OnlineConfig()
+    r = d.replay
     add_device_options(parser, "the learner's networks")
     g = parser.add_argument_group("learner")
     g.add_argument(
@@ -37,9 +37,9 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--cycles", type=int, default=d.update_cycles, help="c: updates per frame")
     g.add_argument("--lr", type=float, default=d.learning_rate)
     g.add_argument("--min-distance", type=float, default=d.min_distance_m, help="metres")
-    g.add_argument("--buffer-size", type=int, default=d.buffer_size, help="N (0: unlimited)")
-    g.add_argument("--threshold", type=float, default=d.threshold, help="diversity θ")
-    g.add_argument("--policy", choices=["diversity", "fifo", "reservoir"], default=d.policy)
+    g.add_argument("--buffer-size", type=int, default=r.max_size, help="N (0: unlimited)")
+    g.add_argument("--threshold", type=float, default=r.threshold, help="diversity θ")
+    g.add_argument("--policy", choices=list(POLICIES), default=r.policy)
     g.add_argument("--no-diversity-test", action="store_true")
     g.add_argument(
         "--pose-from",
@@ -77,19 +77,21 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def learner_config(
-    args: argparse.Namespace, model: ModelConfig | tuple[int, ...] | None = None
-) -> OnlineConfig:
+def learner_config(args: argparse.Namespace) -> OnlineConfig:
+    """The :class:`~covio.online.OnlineConfig` of :func:`add_learner_options`' options (the loss
+    takes its scales and depth range from the networks, so no model is needed here)."""
     return OnlineConfig(
         adapt=args.mode != "only-source",
         batch_size=1 if args.mode == "no-replay" else args.batch_size,
         update_cycles=args.cycles,
         learning_rate=args.lr,
         min_distance_m=args.min_distance,
-        buffer_size=None if args.buffer_size == 0 else args.buffer_size,
-        threshold=args.threshold,
-        policy=args.policy,
-        use_diversity_test=not args.no_diversity_test,
+        replay=ReplayConfig(
+            max_size=None if args.buffer_size == 0 else args.buffer_size,
+            threshold=args.threshold,
+            policy=args.policy,
+            use_diversity_test=not args.no_diversity_test,
+        ),
         pose_from=args.pose_from,
         straightforward=args.straightforward,
         precision=args.precision,
@@ -97,11 +99,6 @@ def learner_config(
         compile_loss=args.compile_loss,
         micro_batch_size=args.micro_batch_size,
         seed=args.seed,
-        loss=(
-            LossConfig(scales=tuple(model))
-            if isinstance(model, tuple)
-            else loss_config_for(model or ModelConfig())
-        ),
     )
 
 
@@ -109,16 +106,6 @@ def _lengths(args: argparse.Namespace) -> tuple[float, ...]:
     from covio.evaluation.kitti import DEFAULT_LENGTHS_M
 
     return DEFAULT_LENGTHS_M if args.lengths is None else parse_lengths(args.lengths)
-
-
-def _model(checkpoint: Path) -> ModelConfig:
-    """The checkpoint's model configuration (without loading the weights where possible)."""
-    meta = checkpoint / "covio.json"
-    if meta.is_file():
-        return ModelConfig.from_dict(json.loads(meta.read_text())["model"])
-    from covio.models.checkpoint import load_checkpoint
-
-    return load_checkpoint(checkpoint).config
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -184,7 +171,7 @@ def run_adapt(args: argparse.Namespace) -> int:
         args.run,
         args.checkpoint,
         list(args.sequences),
-        learner_config(args, _model(args.checkpoint)),
+        learner_config(args),
         device=device,
         save_every=args.save_every,
         lengths_m=_lengths(args),
@@ -223,7 +210,7 @@ def run_transfer(args: argparse.Namespace) -> int:
     matrix = transfer_matrix(
         args.checkpoint,
         list(args.sequences),
-        learner_config(args, _model(args.checkpoint)),
+        learner_config(args),
         args.out,
         device=device,
         lengths_m=_lengths(args),

@@ -15,7 +15,33 @@ from covio.models.depth import DepthDecoder, depth_to_disp, disp_to_depth
 from covio.models.encoder import BACKBONES, ResnetEncoder
 from covio.models.pose import POSE_SCALE, PoseDecoder
 
-__all__ = ["ModelConfig", "Networks"]
+__all__ = ["DepthOutputs", "ModelConfig", "Networks"]
+
+
+@dataclass(frozen=True)
+class DepthOutputs:
+    """What the depth decoder outputs and how it maps to metres: the part of
+    :class:`ModelConfig` the losses need (:attr:`ModelConfig.depth_outputs`).
+
+    Not a second place to configure the architecture: the loss functions take it from the
+    networks' configuration; constructing one directly is for tests of the loss alone.
+
+    Attributes:
+        scales: the decoder's output scales ``s`` (disparity at ``1/2^s`` of the input size),
+            in the order the decoder returns them (ascending).
+        min_depth_m, max_depth_m: range of :func:`~covio.models.depth.disp_to_depth`
+            (``max_depth_m=None``: open-ended).
+    """
+
+    scales: tuple[int, ...] = (0, 1, 2, 3)
+    min_depth_m: float = 0.1
+    max_depth_m: float | None = None
+
+    def __post_init__(self) -> None:
+        scales = tuple(int(s) for s in self.scales)
+        if not scales or list(scales) != sorted(set(scales)) or scales[0] < 0:
+            raise ValueError(f"scales: expected distinct ascending s >= 0, got {self.scales}")
+        object.__setattr__(self, "scales", scales)
 
 
 @dataclass(frozen=True)
@@ -56,6 +82,11 @@ class ModelConfig:
     @property
     def pose_backbone_name(self) -> str:
         return self.pose_backbone or self.backbone
+
+    @property
+    def depth_outputs(self) -> DepthOutputs:
+        """The decoder's scales and depth range, as the losses take them."""
+        return DepthOutputs(self.scales, self.min_depth_m, self.max_depth_m)
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
