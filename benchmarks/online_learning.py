@@ -131,7 +131,7 @@ def compare_precisions_on_kitti(args: argparse.Namespace) -> int:
     from covio.data.sources import open_source
     from covio.online import Learner, OnlineConfig
     from covio.pretrained import load_shipped
-    from covio.runs import run_learner_on
+    from covio.runs import run_learner_on, sequence_metrics
 
     source = load_shipped()
     cfg = source.config
@@ -155,10 +155,10 @@ def compare_precisions_on_kitti(args: argparse.Namespace) -> int:
             config = OnlineConfig(precision=precision, **settings)
             learner = Learner(source.__class__(cfg).to("cpu"), config, device="cpu")
             learner.nets.load_state_dict(source.state_dict())
-            errors = run_learner_on(learner, frames, "kitti_excerpt").errors(lengths)
-            table[precision][mode] = (
-                None if errors is None else [errors.t_err_percent, errors.r_err_deg_per_100m]
-            )
+            record = run_learner_on(learner, frames, "kitti_excerpt")
+            metrics = sequence_metrics(record, lengths)
+            t, r = metrics.get("t_err_percent"), metrics.get("r_err_deg_per_100m")
+            table[precision][mode] = None if t is None else [t, r]
             print(precision, mode, table[precision][mode], flush=True)
     results = {
         "source": str(args.kitti_excerpt),

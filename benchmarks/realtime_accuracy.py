@@ -36,12 +36,13 @@ import numpy as np
 import torch
 
 from covio.data.frame import Frame
+from covio.evaluation.errors import EvaluationError
+from covio.evaluation.kitti import kitti_errors
 from covio.evaluation.trajectory import Trajectory
 from covio.models.bundle import Networks
 from covio.online import Learner, OnlineConfig
 from covio.realtime import LearnerSettings, RealtimeConfig, RealtimeOdometry
 from covio.realtime.playback import play
-from covio.runs import errors_of
 from covio.synth import SyntheticSequence
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,10 +51,13 @@ LENGTHS_M = (10.0, 20.0, 30.0, 40.0)
 
 
 def errors(gt: np.ndarray, poses: np.ndarray, stamps: np.ndarray) -> dict[str, float | None]:
-    summary = errors_of(Trajectory(gt, stamps), Trajectory(gt[0] @ poses, stamps), LENGTHS_M)
-    if summary is None:
+    try:
+        summary = kitti_errors(
+            Trajectory(gt, stamps), Trajectory(gt[0] @ poses, stamps), LENGTHS_M
+        ).overall
+    except EvaluationError:  # no segment of LENGTHS_M
         return {"t_err_percent": None, "r_err_deg_per_100m": None}
-    d = dataclasses.asdict(summary)
+    d = summary.to_dict()
     return {k: round(float(d[k]), 3) for k in ("t_err_percent", "r_err_deg_per_100m")}
 
 

@@ -43,7 +43,7 @@ def test_adapt_with_a_nonexistent_checkpoint(tmp_path: Path) -> None:
         "synth:night_city:frames=3",
         "--checkpoint",
         "/nonexistent",
-        "--run",
+        "--out",
         str(tmp_path / "run"),
         "--no-progress",
     )
@@ -61,7 +61,7 @@ def test_adapt_with_a_covz_checkpoint(tmp_path: Path) -> None:
         "synth:night_city:frames=3",
         "--checkpoint",
         str(covz),
-        "--run",
+        "--out",
         str(tmp_path / "run"),
         "--no-progress",
         "--lengths",

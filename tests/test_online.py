@@ -317,11 +317,11 @@ def _adapt_command(ckpt: Path, run: Path) -> list[str]:
         "adapt",
         "--checkpoint",
         str(ckpt),
-        "--run",
+        "--out",
         str(run),
         "--save-every",
         "2",
-        "--cycles",
+        "--update-cycles",
         "1",
         "--threshold",
         "1.01",
@@ -375,32 +375,9 @@ def test_adapt_resumes_after_kill(networks, tmp_path):
 
     # A different command on the same run directory is refused.
     other = _adapt_command(ckpt, run)
-    other[other.index("--cycles") + 1] = "2"
+    other[other.index("--update-cycles") + 1] = "2"
     failed = subprocess.run(other, env=env, capture_output=True, text=True)
     assert failed.returncode != 0 and "different" in failed.stderr
-
-
-def test_transfer_matrix_and_spec_parsing(networks, tmp_path):
-    from covio.runs import parse_synthetic_spec, transfer_matrix
-
-    spec = parse_synthetic_spec("synth:forest_road:seed=3:frames=7")
-    assert (spec.domain, spec.seed, spec.frames, spec.name) == (
-        "forest_road",
-        3,
-        7,
-        "forest_road_s3",
-    )
-    for bad in ("synth:", "synth:x:seed", "synth:x:speed=3", "kitti:x"):
-        with pytest.raises(ValueError):
-            parse_synthetic_spec(bad)
-    ckpt = save_checkpoint(networks, tmp_path / "ckpt")
-    config = OnlineConfig(update_cycles=1, batch_size=2, replay=ReplayConfig(threshold=1.01))
-    specs = ["synth:forest_road:seed=1:frames=5", "synth:snowy_road:seed=2:frames=5"]
-    matrix = transfer_matrix(ckpt, specs, config, tmp_path / "out", lengths_m=(1.0, 2.0))
-    assert matrix.t_err_percent.shape == (2, 3)
-    assert np.all(np.isfinite(matrix.t_err_percent))
-    assert (tmp_path / "out" / "transfer.json").is_file()
-    assert (tmp_path / "out" / "00_adapt_forest_road_s1" / "trajectory_tum.txt").is_file()
 
 
 def test_covz_round_trip(networks, tmp_path):
@@ -433,12 +410,29 @@ def test_demo_runs(tmp_path):
     from covio.cli import main
 
     out = tmp_path / "demo"
-    argv = ["demo", "--out", str(out), "--frames", "6", "--cycles", "1", "--no-progress"]
+    argv = ["demo", "--out", str(out), "--frames", "6", "--update-cycles", "1", "--no-progress"]
     assert main(argv) == 0
     results = json.loads((out / "results.json").read_text())
     assert set(results["results"]) == {"only-source", "no-replay", "covio"}
     assert (out / "trajectory_night_city_s1.png").stat().st_size > 1000
     assert (out / "runs" / "covio" / "01_forest_road_s2" / "trajectory_kitti.txt").is_file()
+    # Every mode's sequence folders hold the errors the table shows (one metrics function).
+    for mode, cells in results["results"].items():
+        folders = sorted((out / "runs" / mode).iterdir())
+        assert [f.name for f in folders] == [
+            "00_night_city_s1",
+            "01_forest_road_s2",
+            "02_night_city_s1_after_all",
+        ]
+        for folder, column in zip(
+            folders, ["night_city_s1", "forest_road_s2", "night_city_s1 after all"], strict=True
+        ):
+            metrics = json.loads((folder / "metrics.json").read_text())
+            assert metrics["mode"] == mode and metrics["lengths_m"] == [10.0, 20.0, 30.0, 40.0]
+            if cells[column] is None:
+                assert "t_err_percent" not in metrics
+            else:
+                assert [metrics["t_err_percent"], metrics["r_err_deg_per_100m"]] == cells[column]
 
 
 def test_online_config_round_trips_through_json():

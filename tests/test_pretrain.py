@@ -174,3 +174,28 @@ def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> 
         assert trained["abs_rel_median"] < 0.8 * before["abs_rel_median"]
         assert trained["pose_translation_m"] < 0.5 * before["pose_translation_m"]
     assert trained["delta_1_25_median"] > default_init["delta_1_25_median"]
+
+
+def test_triplet_dataset_skips_undecodable_frames_when_asked(tmp_path) -> None:
+    from covio.data import DataError, FrameList, KittiSequence, write_kitti_sequence
+    from covio.pretrain import TripletDataset
+    from covio.synth import SyntheticSequence
+
+    synthetic = SyntheticSequence("night_city", frames=8, height=32, width=96, seed=3)
+    write_kitti_sequence(synthetic, tmp_path, "00", imu=synthetic.imu_stream)
+    png = tmp_path / "sequences" / "00" / "image_2" / "000004.png"
+    if not png.is_file():
+        png = next(tmp_path.rglob("000004.png"))
+    png.write_bytes(png.read_bytes()[:100])
+    sequence = KittiSequence(tmp_path, "00")
+    with pytest.raises(DataError, match=r"frame 4.*000004\.png|000004\.png.*frame 4"):
+        TripletDataset([sequence], 32, 96)
+    dataset = TripletDataset([sequence], 32, 96, skip_bad_frames=True)
+    assert [(name, index) for name, index, _ in dataset.bad_frames] == [(sequence.name, 4)]
+    # The same as gating the readable frames directly (the gate measures across frame 4).
+    readable = FrameList([sequence[i] for i in range(8) if i != 4], name="readable")
+    expected = TripletDataset([readable], 32, 96)
+    assert len(dataset) == len(expected) > 0
+    for ours, theirs in zip(dataset.triplets, expected.triplets, strict=True):
+        assert ours.distances_m == theirs.distances_m
+        assert [f.timestamp_s for f in ours.frames] == [f.timestamp_s for f in theirs.frames]

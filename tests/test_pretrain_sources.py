@@ -44,3 +44,26 @@ def test_pretrain_on_a_kitti_layout_source(tmp_path) -> None:
     assert checkpoints, "a checkpoint per epoch"
     nets = load_checkpoint(checkpoints[-1])
     assert (nets.config.height, nets.config.width) == (64, 64)
+
+
+def test_pretrain_source_takes_a_synthetic_spec_and_skips_bad_frames(tmp_path, capsys) -> None:
+    from covio.cli import main
+
+    write_synthetic(
+        SyntheticSequence("forest_road", 10, 64, 96, seed=3),
+        tmp_path / "data",
+        "05",
+        progress=False,
+    )
+    png = next((tmp_path / "data").rglob("000004.png"))
+    png.write_bytes(png.read_bytes()[:100])
+    argv = ["pretrain", "--height", "64", "--width", "64", "--epochs", "1"]
+    argv += ["--max-steps-per-epoch", "1", "--batch-size", "2", "--no-progress"]
+    bad = [*argv, "--out", str(tmp_path / "a"), "--source", str(tmp_path / "data")]
+    assert main(bad) == 1
+    err = capsys.readouterr().err
+    assert "000004.png" in err and "Traceback" not in err
+    assert main([*bad[:-4], "--out", str(tmp_path / "b"), *bad[-2:], "--skip-bad-frames"]) == 0
+    both = ["--source", "synth:sunny_city:frames=6", "--source", str(tmp_path / "data")]
+    assert main([*argv, "--out", str(tmp_path / "c"), *both, "--skip-bad-frames"]) == 0
+    assert sorted((tmp_path / "c" / "checkpoints").iterdir())

@@ -332,8 +332,8 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
     from covio.models.checkpoint import save_checkpoint
 
     save_checkpoint(nets, tmp_path / "ckpt")
-    argv = ["run", "--async", "--rate", "10", "--checkpoint", str(tmp_path / "ckpt")]
-    argv += ["--run", str(tmp_path / "run"), "--cycles", "1", "--batch-size", "2"]
+    argv = ["run", "--async", "--rate-hz", "10", "--checkpoint", str(tmp_path / "ckpt")]
+    argv += ["--out", str(tmp_path / "run"), "--update-cycles", "1", "--batch-size", "2"]
     argv += ["--lengths", "5,10", "--learner-delay", "0.3", "synth:sunny_city:frames=16"]
     assert main(argv) == 0
     (folder,) = [p for p in (tmp_path / "run").iterdir() if p.is_dir()]
@@ -476,8 +476,8 @@ def test_covio_run_async_on_the_kitti_excerpt_logs_consecutive_triplets(
     from covio.models.checkpoint import save_checkpoint
 
     save_checkpoint(nets, tmp_path / "ckpt")
-    argv = ["run", "--async", "--checkpoint", str(tmp_path / "ckpt"), "--run", str(tmp_path)]
-    argv += ["--cycles", "1", "--batch-size", "2", "--lengths", "10,20", "--no-weights"]
+    argv = ["run", "--async", "--checkpoint", str(tmp_path / "ckpt"), "--out", str(tmp_path)]
+    argv += ["--update-cycles", "1", "--batch-size", "2", "--lengths", "10,20", "--no-weights"]
     argv += ["--learner-delay", "0.2", "--nominal-rate-hz", "10", "--speed-from-poses"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # speed from the ground-truth poses

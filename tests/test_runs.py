@@ -16,7 +16,6 @@ import pytest
 import torch
 
 from covio.data import KittiSequence, write_kitti_sequence
-from covio.data.specs import open_sequences, parse_synthetic_spec
 from covio.evaluation.formats import read_kitti, read_tum
 from covio.evaluation.rundir import find_run_sequences
 from covio.models.bundle import ModelConfig, Networks
@@ -32,6 +31,7 @@ from covio.runs import (
     sequence_metrics,
     write_sequence_folder,
 )
+from covio.specs import open_sequences, parse_synthetic_spec
 from covio.synth import SyntheticSequence
 
 H = W = 64
@@ -112,7 +112,7 @@ def test_record_round_trips_through_its_file(tmp_path: Path) -> None:
         np.testing.assert_array_equal(a, b)
     assert [g is None for g in loaded.ground_truth] == [g is None for g in record.ground_truth]
     columns = loaded.log_columns()
-    assert list(columns)[0] == "frame" and np.isnan(columns["loss"][0])
+    assert next(iter(columns)) == "frame" and np.isnan(columns["loss"][0])
     assert columns["loss"][3] == 0.25
     (tmp_path / "bad.npz").write_bytes(b"not a record")
     with pytest.raises(ValueError, match=r"bad\.npz: not a sequence record"):
@@ -338,11 +338,20 @@ def test_adapt_skip_bad_frames_skips_and_counts_the_frame(
     networks: Networks, truncated_kitti: Path, tmp_path: Path
 ) -> None:
     ckpt = save_checkpoint(networks, tmp_path / "ckpt")
-    base = ["adapt", "--checkpoint", str(ckpt), "--cycles", "1", "--lengths", "1", "--no-progress"]
-    failed = _covio(*base, "--run", str(tmp_path / "a"), str(truncated_kitti))
+    base = [
+        "adapt",
+        "--checkpoint",
+        str(ckpt),
+        "--update-cycles",
+        "1",
+        "--lengths",
+        "1",
+        "--no-progress",
+    ]
+    failed = _covio(*base, "--out", str(tmp_path / "a"), str(truncated_kitti))
     assert failed.returncode == 1 and "Traceback" not in failed.stderr
     assert "000003.png" in failed.stderr and "frame 3" in failed.stderr
-    done = _covio(*base, "--run", str(tmp_path / "b"), "--skip-bad-frames", str(truncated_kitti))
+    done = _covio(*base, "--out", str(tmp_path / "b"), "--skip-bad-frames", str(truncated_kitti))
     assert done.returncode == 0, done.stderr
     assert "1 unreadable skipped" in done.stdout
     (folder,) = [p for p in (tmp_path / "b").iterdir() if p.name.startswith("00_")]
@@ -356,10 +365,10 @@ def test_adapt_skip_bad_frames_skips_and_counts_the_frame(
 @pytest.mark.slow
 def test_run_without_async_is_the_resumable_adapt_run(networks: Networks, tmp_path: Path) -> None:
     ckpt = save_checkpoint(networks, tmp_path / "ckpt")
-    common = ["--checkpoint", str(ckpt), "--cycles", "1", "--lengths", "1", "--no-weights"]
+    common = ["--checkpoint", str(ckpt), "--update-cycles", "1", "--lengths", "1", "--no-weights"]
     seq = "synth:forest_road:seed=1:frames=5"
-    adapt = _covio("adapt", *common, "--no-progress", "--run", str(tmp_path / "a"), seq)
-    run = _covio("run", *common, "--run", str(tmp_path / "r"), seq)
+    adapt = _covio("adapt", *common, "--no-progress", "--out", str(tmp_path / "a"), seq)
+    run = _covio("run", *common, "--out", str(tmp_path / "r"), seq)
     assert adapt.returncode == 0 and run.returncode == 0, run.stderr
     for name in ("trajectory_kitti.txt", "gt_kitti.txt"):
         a = (tmp_path / "a" / "00_forest_road_s1" / name).read_text()
@@ -367,3 +376,46 @@ def test_run_without_async_is_the_resumable_adapt_run(networks: Networks, tmp_pa
     assert json.loads((tmp_path / "r" / "run.json").read_text())["command"] == "run"
     metrics = json.loads((tmp_path / "r" / "00_forest_road_s1" / "metrics.json").read_text())
     assert {"t_err_percent", "latency_p95_s", "buffer_size"} <= set(metrics)
+
+
+def test_learner_options_take_the_library_names_and_the_old_spellings(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from covio.cli import build_parser
+    from covio.cli.adapt import learner_config
+
+    parser = build_parser()
+    new = ["--update-cycles", "2", "--learning-rate", "0.001", "--min-distance-m", "0.3"]
+    new += ["--out", "o", "--source-format", "kitti", "--buffer-size", "0", "--threshold", "1.5"]
+    old = ["--cycles", "2", "--lr", "0.001", "--min-distance", "0.3", "--run", "o"]
+    old += ["--format", "kitti", "--buffer-size", "0", "--threshold", "1.5"]
+    for command in ("adapt", "transfer", "run"):
+        a = parser.parse_args([command, "--checkpoint", "c", *new, "synth:x"])
+        b = parser.parse_args([command, "--checkpoint", "c", *old, "synth:x"])
+        assert vars(a) == vars(b)
+        config = learner_config(a)
+        assert (config.update_cycles, config.learning_rate, config.min_distance_m) == (2, 1e-3, 0.3)
+        assert (config.replay.max_size, config.replay.threshold) == (None, 1.5)
+    from covio.cli import main
+
+    assert main(["adapt", "--checkpoint", "c", "synth:x"]) == 2
+    warnings = capsys.readouterr().err
+    assert "covio adapt: error: the following arguments are required: --out" in warnings
+    assert "--cycles is deprecated, use --update-cycles" in warnings
+    assert "--run is deprecated, use --out" in warnings
+    assert "--cycles" not in parser.format_help()
+
+
+@pytest.mark.slow
+def test_run_takes_the_depth_range_from_the_checkpoint(tmp_path: Path) -> None:
+    from covio.cli import main
+
+    torch.manual_seed(1)
+    nets = Networks(ModelConfig(height=H, width=W, min_depth_m=0.5, max_depth_m=50.0))
+    ckpt = save_checkpoint(nets, tmp_path / "ckpt")
+    argv = ["--checkpoint", str(ckpt), "--update-cycles", "1", "--lengths", "1", "--no-weights"]
+    seq = "synth:forest_road:seed=1:frames=4"
+    assert main(["run", *argv, "--out", str(tmp_path / "r"), seq]) == 0
+    assert main(["adapt", *argv, "--no-progress", "--out", str(tmp_path / "a"), seq]) == 0
+    state = torch.load(tmp_path / "a" / "00_forest_road_s1" / "learner.pt", weights_only=False)
+    assert state["updates"] == 2  # frames 2 and 3 adapted, one cycle each

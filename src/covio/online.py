@@ -53,10 +53,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import io
 import math
+import os
+import shutil
 import time
-from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -77,6 +80,7 @@ from covio.data.frame import Frame
 from covio.data.gating import DistanceGate
 from covio.data.resize import resize_frame
 from covio.geometry import pose_vector_to_matrix
+from covio.io import atomic_write_bytes
 from covio.losses import LossConfig, LossTerms, prepare_loss_context, self_supervised_loss
 from covio.models.bundle import Networks
 from covio.replay import ReplayBuffer, ReplayConfig, ReplaySample
@@ -87,7 +91,6 @@ __all__ = [
     "StepResult",
     "buffer_feature",
     "freeze_for_adaptation",
-    "run_sequence",
 ]
 
 PoseFrom = Literal["last_cycle", "after_update"]
@@ -818,18 +821,31 @@ class Learner:
         self.nonfinite_updates += 1
 
     # ------------------------------------------------------------------ state
+    STATE_FILE = "learner.pt"
+    BUFFER_DIR = "buffer"
+    STATE_VERSION = 2
+
+    @property
+    def history(self) -> list[tuple[int, float]]:
+        """The kept frames of the current triplet history, oldest first: ``(frame index, IMU
+        distance from the previous kept frame in metres)``."""
+        return [(k.index, k.distance_m) for k in self._history]
+
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue exactly where this learner is (except the buffer,
-        which persists itself, and the encoders, which never change): decoder weights,
-        optimiser, random state, gate, triplet history and trajectory pose."""
+        """Everything needed to continue exactly where this learner is, except the replay
+        buffer (which persists itself, see :meth:`save`) and the encoders (which never change):
+        configuration, decoder weights, optimiser, random state, the gate (carried-over distance
+        and the last frame's IMU samples), the triplet history (images at network resolution),
+        the trajectory pose and the counters."""
         return {
+            "version": self.STATE_VERSION,
             "config": self.config.to_dict(),
             "depth_decoder": self.nets.depth_decoder.state_dict(),
             "pose_decoder": self.nets.pose_decoder.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "generator": self.generator.get_state(),
             "sequence_name": self.sequence_name,
-            "gate_since_kept_m": self.gate.state()["since_kept_m"],
+            "gate": self.gate.state(),
             "history": [
                 {
                     "index": k.index,
@@ -847,15 +863,18 @@ class Learner:
         }
 
     def load_state_dict(self, state: dict[str, Any], previous_frame: Frame | None = None) -> None:
-        """Restore :meth:`state_dict`. ``previous_frame``: the last frame the gate saw (full
-        frame with IMU), needed to continue a sequence mid-way."""
+        """Restore :meth:`state_dict`. ``previous_frame`` is only read for states written by
+        covio 0.x before the gate saved its last frame (version 1): the last frame the gate
+        saw, needed to continue such a sequence mid-way."""
         self.nets.depth_decoder.load_state_dict(state["depth_decoder"])
         self.nets.pose_decoder.load_state_dict(state["pose_decoder"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.generator.set_state(state["generator"])
         self.sequence_name = state["sequence_name"]
         self.gate = DistanceGate(self.config.min_distance_m)
-        if previous_frame is not None:
+        if "gate" in state:
+            self.gate.load_state(state["gate"])
+        elif previous_frame is not None:
             self.gate.restore(previous_frame, float(state["gate_since_kept_m"]))
         self._history = [
             _Kept(
@@ -874,12 +893,68 @@ class Learner:
         if self.scaler is not None and state.get("grad_scaler") is not None:
             self.scaler.load_state_dict(state["grad_scaler"])
 
+    def save(self, directory: str | Path) -> Path:
+        """Write the learner's whole state to ``directory`` (created):
 
-def run_sequence(
-    learner: Learner, frames: Iterable[Frame], name: str = "sequence"
-) -> Iterator[StepResult]:
-    """Run ``learner`` over a sequence from its start: :meth:`Learner.begin_sequence`, then one
-    :meth:`Learner.step` per frame (a generator of the results)."""
-    learner.begin_sequence(name)
-    for index, frame in enumerate(frames):
-        yield learner.step(frame, index)
+        * ``buffer/``: the replay buffer (:meth:`covio.replay.ReplayBuffer.save`), written
+          beside the old one and swapped in by renames;
+        * ``learner.pt``: :meth:`state_dict` (``torch.save``), written atomically, last.
+
+        :meth:`load` continues from it exactly (same losses, poses and buffer decisions as a
+        learner that never stopped). For crash safety over many saves, write each into a fresh
+        directory and switch to it atomically (as :class:`covio.runs.AdaptRun` does).
+        """
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        target = directory / self.BUFFER_DIR
+        fresh = directory / f".{self.BUFFER_DIR}.new-{os.getpid()}"
+        stale = directory / f".{self.BUFFER_DIR}.old-{os.getpid()}"
+        for leftover in (fresh, stale):
+            if leftover.exists():
+                shutil.rmtree(leftover)
+        self.buffer.save(fresh)
+        if target.exists():
+            target.rename(stale)
+        fresh.rename(target)
+        if stale.exists():
+            shutil.rmtree(stale)
+        data = io.BytesIO()
+        torch.save(self.state_dict(), data)
+        atomic_write_bytes(directory / self.STATE_FILE, data.getvalue())
+        return directory
+
+    @classmethod
+    def load(
+        cls,
+        directory: str | Path,
+        networks: Networks,
+        *,
+        config: OnlineConfig | None = None,
+        device: str | torch.device | None = None,
+        previous_frame: Frame | None = None,
+    ) -> Learner:
+        """A learner continuing from :meth:`save`'s ``directory``.
+
+        Args:
+            directory: written by :meth:`save`.
+            networks: the source networks the saved learner started from (its encoders; the
+                decoders are replaced by the saved ones).
+            config: the learner's settings (default: the saved ones). Settings that change
+                the numbers on resume are the caller's choice (``covio adapt`` refuses a
+                resume with other settings).
+            device: where it runs (may differ from where it was saved).
+            previous_frame: only for version-1 states (see :meth:`load_state_dict`).
+        """
+        directory = Path(directory)
+        path = directory / cls.STATE_FILE
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no saved learner state")
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        if config is None:
+            config = OnlineConfig.from_dict(state["config"])
+        buffer = None
+        if (directory / cls.BUFFER_DIR).is_dir():
+            buffer = ReplayBuffer.load(directory / cls.BUFFER_DIR, attach=False)
+        learner = cls(networks, config, buffer, device=device)
+        learner.load_state_dict(state, previous_frame)
+        return learner

@@ -45,6 +45,7 @@ from covio.batch import TripletBatch, flip_horizontally, jitter_colours
 from covio.data.frame import Frame
 from covio.data.frame import Sequence as FrameSequence
 from covio.data.gating import gate_sequence
+from covio.data.iterate import iter_frames
 from covio.data.resize import resize_frame
 from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write_bytes, atomic_write_text
@@ -178,13 +179,19 @@ class TripletDataset:
         height: int,
         width: int,
         min_distance_m: float = 0.2,
+        *,
+        skip_bad_frames: bool = False,
     ) -> None:
         self.triplets: list[_Triplet] = []
+        self.bad_frames: list[tuple[str, int, str]] = []
         for seq in sequences:
+            skipped: list[tuple[int, str]] = []
+            frames = iter_frames(seq, skip_bad_frames=skip_bad_frames, skipped=skipped)
             kept = [
                 (resize_frame(frame, height, width), distance)
-                for _, frame, distance in gate_sequence(seq, min_distance_m)
+                for _, frame, distance in gate_sequence((f for _, f in frames), min_distance_m)
             ]
+            self.bad_frames += [(seq.name, index, message) for index, message in skipped]
             for k in range(1, len(kept) - 1):
                 self.triplets.append(
                     _Triplet(
@@ -309,6 +316,7 @@ def pretrain(
     resume: bool = False,
     progress: bool = True,
     device: str | torch.device | None = None,
+    skip_bad_frames: bool = False,
     on_step: Callable[[int, LossTerms], None] | None = None,
 ) -> Networks:
     """Pretrain all four networks on the source sequences; returns the trained networks.
@@ -320,6 +328,8 @@ def pretrain(
         resume: continue from ``RUN/training_state.pt`` exactly (weights, optimizer,
             scheduler, epoch, RNG); the stored config must equal ``config``.
         progress: show a tqdm progress bar (rank 0).
+        skip_bad_frames: leave out frames of ``sequences`` that cannot be decoded
+            (:class:`TripletDataset`) instead of stopping at the first.
         device: ``"auto"``/``None`` (default): CUDA (local rank) when available, else CPU;
             or ``"cpu"``, ``"cuda"``, ``"cuda:N"``.
         on_step: called after every optimiser step with the global step and the loss terms.
@@ -345,6 +355,7 @@ def pretrain(
             config.height,
             config.width,
             config.min_distance_m,
+            skip_bad_frames=skip_bad_frames,
         )
         params = [p for p in nets.parameters() if p.requires_grad]
         optimizer = torch.optim.Adam(params, lr=config.learning_rate)

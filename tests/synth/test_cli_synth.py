@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-import pytest
 
 from covio.cli import synth as synth_cli
 from covio.data import KittiSequence
@@ -40,8 +39,12 @@ def test_render_and_read_back(tmp_path, capsys) -> None:
     assert header.startswith("timestamp_s,speed_mps,gyro_x_radps")
 
 
-def test_unknown_domain_and_missing_out(tmp_path) -> None:
-    with pytest.raises(SystemExit, match="unknown domain"):
-        run(["--domain", "moon", "--out", str(tmp_path)])
-    with pytest.raises(SystemExit, match="--out is required"):
-        run(["--domain", "sunny_city"])
+def test_unknown_domain_and_missing_out(tmp_path, capsys) -> None:
+    from covio.cli import main
+
+    assert main(["synth", "--domain", "moon", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("covio synth: error: unknown domain 'moon'; built-in: ")
+    assert "Traceback" not in err and err.count("\n") == 1
+    assert main(["synth", "--domain", "sunny_city"]) == 2
+    assert "covio synth: error: --out is required" in capsys.readouterr().err

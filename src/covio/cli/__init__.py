@@ -88,6 +88,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not hasattr(args, "func"):
         parser.print_help()
         return 2
+    from covio.cli.options import check_required_options
+
+    missing = check_required_options(args)
+    if missing is not None:
+        print(f"{_command_name(args)}: error: {missing}", file=sys.stderr)
+        return 2
     name = _command_name(args)
     debug = os.environ.get("COVIO_TRACEBACK", "") not in ("", "0")
     try:

@@ -4,15 +4,24 @@
 from __future__ import annotations
 
 import argparse
-import json
-import sys
-from pathlib import Path
+from typing import TYPE_CHECKING
 
 from covio.cli.data import add_source_options, source_options
-from covio.cli.options import add_device_options, resolve_device_option
+from covio.cli.options import (
+    add_checkpoint_option,
+    add_device_options,
+    add_hidden_alias,
+    add_output_folder_option,
+    add_progress_option,
+    add_source_format_option,
+    resolve_device_option,
+)
 from covio.evaluation.kitti import parse_lengths
 from covio.online import OnlineConfig
 from covio.replay import POLICIES, ReplayConfig
+
+if TYPE_CHECKING:
+    from covio.runs import AdaptRun
 
 SPEC_HELP = (
     "sequences in order: synth:DOMAIN[:seed=S][:frames=N] (built-in synthetic world, default "
@@ -34,11 +43,19 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         help="covio (replay, b=--batch-size), no-replay (b=1), only-source (no adaptation)",
     )
     g.add_argument("--batch-size", type=int, default=d.batch_size, help="b: current + b-1 replay")
-    g.add_argument("--cycles", type=int, default=d.update_cycles, help="c: updates per frame")
-    g.add_argument("--lr", type=float, default=d.learning_rate)
-    g.add_argument("--min-distance", type=float, default=d.min_distance_m, help="metres")
-    g.add_argument("--buffer-size", type=int, default=r.max_size, help="N (0: unlimited)")
-    g.add_argument("--threshold", type=float, default=r.threshold, help="diversity θ")
+    cycles = g.add_argument(
+        "--update-cycles", type=int, default=d.update_cycles, help="c: updates per frame"
+    )
+    lr = g.add_argument("--learning-rate", type=float, default=d.learning_rate, help="Adam")
+    distance = g.add_argument(
+        "--min-distance-m", type=float, default=d.min_distance_m, help="IMU distance gate"
+    )
+    for old, action in (("--cycles", cycles), ("--lr", lr), ("--min-distance", distance)):
+        add_hidden_alias(g, old, action)
+    g.add_argument(
+        "--buffer-size", type=int, default=r.max_size, help="N, replay.max_size (0: unlimited)"
+    )
+    g.add_argument("--threshold", type=float, default=r.threshold, help="diversity θ (replay)")
     g.add_argument("--policy", choices=list(POLICIES), default=r.policy)
     g.add_argument("--no-diversity-test", action="store_true")
     g.add_argument(
@@ -83,9 +100,9 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
     return OnlineConfig(
         adapt=args.mode != "only-source",
         batch_size=1 if args.mode == "no-replay" else args.batch_size,
-        update_cycles=args.cycles,
-        learning_rate=args.lr,
-        min_distance_m=args.min_distance,
+        update_cycles=args.update_cycles,
+        learning_rate=args.learning_rate,
+        min_distance_m=args.min_distance_m,
         replay=ReplayConfig(
             max_size=None if args.buffer_size == 0 else args.buffer_size,
             threshold=args.threshold,
@@ -108,27 +125,38 @@ def _lengths(args: argparse.Namespace) -> tuple[float, ...]:
     return DEFAULT_LENGTHS_M if args.lengths is None else parse_lengths(args.lengths)
 
 
+def add_run_options(
+    parser: argparse.ArgumentParser, *, out_help: str, sequences_metavar: str = "SEQ"
+) -> None:
+    """What every command that runs the learner over sequences takes (adapt, transfer, run):
+    the sequence specs, ``--checkpoint``, ``--out`` (old spelling ``--run``),
+    ``--source-format`` (old ``--format``), ``--no-progress``, the learner's settings
+    (:func:`add_learner_options`) and the source options (``--skip-bad-frames`` among them)."""
+    parser.add_argument("sequences", nargs="+", metavar=sequences_metavar, help=SPEC_HELP)
+    add_checkpoint_option(parser)
+    add_output_folder_option(parser, help=out_help, old=["--run"])
+    add_source_format_option(parser, help="of the path specs (default: detected)", old=["--format"])
+    add_progress_option(parser)
+    add_learner_options(parser)
+    add_source_options(parser)
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "adapt",
         help="adapt a model online over sequences in order (resumable)",
         description=(
             "Run the CoVIO online learner over the sequences in order, carrying weights, "
-            "optimizer and replay buffer from one to the next. RUN/NN_name/ gets the trajectory "
-            "(KITTI, TUM), ground truth, per-frame log.csv, metrics.json, weights/ and buffer/. "
+            "optimizer and replay buffer from one to the next. OUT/NN_name/ gets the trajectory "
+            "(KITTI, TUM), ground truth, per-frame log.csv, metrics.json (errors over --lengths, "
+            "ATE, RPE, counts), the learner's state (learner.pt, buffer/) and weights/. "
             "State is saved atomically every --save-every frames and after each sequence: "
             "re-running the same command after a kill resumes."
         ),
     )
-    p.add_argument("sequences", nargs="+", metavar="SEQ", help=SPEC_HELP)
-    p.add_argument("--checkpoint", type=Path, required=True, help="source model")
-    p.add_argument("--run", type=Path, required=True, metavar="DIR", help="run directory")
+    add_run_options(p, out_help="run directory (created; an existing one resumes)")
     p.add_argument("--save-every", type=int, default=25, metavar="K", help="frames per commit")
     p.add_argument("--no-weights", action="store_true", help="do not write weights/ per sequence")
-    p.add_argument("--format", default=None, help="format of path specs (default: detected)")
-    p.add_argument("--no-progress", action="store_true")
-    add_learner_options(p)
-    add_source_options(p)
     p.set_defaults(func=run_adapt)
 
     t = subparsers.add_parser(
@@ -137,85 +165,94 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Evaluate the source model on every sequence, then adapt online on each in order and "
             "after each adaptation evaluate the others without adapting. Writes OUT/transfer.md, "
-            "transfer.json, transfer.png and the online runs under OUT/."
+            "transfer.json, transfer.png and the online runs under OUT/NN_adapt_name/."
         ),
     )
-    t.add_argument("sequences", nargs="+", metavar="SEQ", help=SPEC_HELP)
-    t.add_argument("--checkpoint", type=Path, required=True)
-    t.add_argument("--out", type=Path, required=True)
-    t.add_argument("--format", default=None)
-    t.add_argument("--no-progress", action="store_true")
-    add_learner_options(t)
-    add_source_options(t)
+    add_run_options(t, out_help="output folder")
     t.set_defaults(func=run_transfer)
 
 
 def _source_options(args: argparse.Namespace) -> dict[str, object]:
-    if any(not s.startswith("synth:") for s in args.sequences):
-        from covio.data.sources import detect_format
+    """Source options for the path specs (format detected from the first path)."""
+    paths = [s for s in args.sequences if not s.startswith("synth:")]
+    if not paths:
+        return {}
+    from covio.data.sources import detect_format
 
-        path = next(s for s in args.sequences if not s.startswith("synth:"))
-        return source_options(args, args.format or detect_format(path))
-    return {}
+    return source_options(args, args.source_format or detect_format(paths[0]))
 
 
-def run_adapt(args: argparse.Namespace) -> int:
+def print_sequence_summary(folder: str, metrics: dict[str, object]) -> None:
+    """One line per finished sequence (frames, speed or latency, errors)."""
+
+    def number(key: str) -> float:
+        value = metrics.get(key)
+        return float(value) if isinstance(value, (int, float)) else float("nan")
+
+    t = metrics.get("t_err_percent")
+    errors = (
+        ""
+        if t is None
+        else (
+            f"  t_err {number('t_err_percent'):.2f} %  r_err {number('r_err_deg_per_100m'):.2f} "
+            "deg/100m"
+        )
+    )
+    bad = f", {metrics['bad_frames']} unreadable skipped" if metrics.get("bad_frames") else ""
+    if metrics.get("mode") == "async":
+        print(
+            f"{folder}: {metrics['frames']} frames{bad}, latency p50 "
+            f"{1e3 * number('latency_p50_s'):.1f} ms p95 {1e3 * number('latency_p95_s'):.1f} ms, "
+            f"learner adapted on {metrics['learner_adapted_steps']} of "
+            f"{metrics['learner_triplets']} triplets (skipped {metrics['learner_skipped']}), "
+            f"weights v{metrics['final_weights_version']}{errors}"
+        )
+    else:
+        print(
+            f"{folder}: {metrics['frames']} frames{bad}, "
+            f"{number('seconds_per_frame'):.2f} s/frame, buffer {metrics['buffer_size']}{errors}"
+        )
+
+
+def adapt_run(args: argparse.Namespace, **description: object) -> AdaptRun:
+    """The :class:`covio.runs.AdaptRun` that the options describe."""
     from covio.runs import AdaptRun
 
-    try:
-        device = resolve_device_option(args)
-    except ValueError as exc:
-        print(f"covio adapt: error: {exc}", file=sys.stderr)
-        return 2
-    run = AdaptRun(
-        args.run,
+    return AdaptRun(
+        args.out,
         args.checkpoint,
         list(args.sequences),
         learner_config(args),
-        device=device,
+        device=resolve_device_option(args),
         save_every=args.save_every,
         lengths_m=_lengths(args),
         save_weights=not args.no_weights,
-        format=args.format,
+        format=args.source_format,
         source_options=_source_options(args),
+        skip_bad_frames=args.skip_bad_frames,
+        description=description,
     )
 
-    def report(folder: str, outcome: object) -> None:
-        metrics = json.loads((args.run / folder / "metrics.json").read_text())
-        t = metrics.get("t_err_percent")
-        r = metrics.get("r_err_deg_per_100m")
-        errors = "" if t is None else f"  t_err {t:.2f} %  r_err {r:.2f} deg/100m"
-        print(
-            f"{folder}: {metrics['frames']} frames, {metrics['seconds_per_frame']:.2f} s/frame, "
-            f"buffer {metrics['buffer_size']}{errors}"
-        )
 
-    try:
-        run.run(progress=not args.no_progress, on_sequence=report)
-    except ValueError as exc:
-        print(f"covio adapt: error: {exc}", file=sys.stderr)
-        return 2
-    print(f"run: {args.run}")
+def run_adapt(args: argparse.Namespace) -> int:
+    adapt_run(args).run(progress=not args.no_progress, on_sequence=print_sequence_summary)
+    print(f"run: {args.out}")
     return 0
 
 
 def run_transfer(args: argparse.Namespace) -> int:
     from covio.runs import transfer_matrix
 
-    try:
-        device = resolve_device_option(args)
-    except ValueError as exc:
-        print(f"covio transfer: error: {exc}", file=sys.stderr)
-        return 2
     matrix = transfer_matrix(
         args.checkpoint,
         list(args.sequences),
         learner_config(args),
         args.out,
-        device=device,
+        device=resolve_device_option(args),
         lengths_m=_lengths(args),
-        format=args.format,
+        format=args.source_format,
         source_options=_source_options(args),
+        skip_bad_frames=args.skip_bad_frames,
         progress=not args.no_progress,
     )
     print(matrix.to_markdown())

@@ -18,7 +18,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from covio.cli.options import add_device_options, resolve_device_option
+from covio.cli.options import (
+    add_checkpoint_option,
+    add_device_options,
+    add_hidden_alias,
+    add_progress_option,
+    resolve_device_option,
+)
 from covio.runs.demo import MODES
 from covio.synth import list_domains
 
@@ -40,12 +46,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--frames", type=int, default=80, help="frames per domain (default 80)")
     p.add_argument("--seed", type=int, default=1, help="seed of the first domain (+1 the second)")
-    p.add_argument("--cycles", type=int, default=5, help="update cycles c (default 5)")
-    p.add_argument("--checkpoint", type=Path, default=None, help="instead of the shipped model")
+    cycles = p.add_argument(
+        "--update-cycles", type=int, default=5, help="update cycles c (default 5)"
+    )
+    add_hidden_alias(p, "--cycles", cycles)
+    add_checkpoint_option(p, required=False, help="instead of the shipped model")
     p.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
     add_device_options(p)
-    p.add_argument("--no-progress", action="store_true")
+    add_progress_option(p)
     p.set_defaults(func=run)
 
 
@@ -71,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         domains=tuple(args.domains),
         frames=args.frames,
         seed=args.seed,
-        update_cycles=args.cycles,
+        update_cycles=args.update_cycles,
         modes=tuple(args.modes),
         precision=args.precision,
     )

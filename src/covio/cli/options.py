@@ -40,6 +40,7 @@ __all__ = [
     "add_progress_option",
     "add_source_format_option",
     "add_trajectory_format_option",
+    "check_required_options",
     "resolve_device_option",
 ]
 
@@ -64,7 +65,7 @@ class _DeprecatedAlias(argparse.Action):
         self.inner = inner
         super().__init__(*args, **kw)
 
-    def __call__(self, parser, namespace, values, option_string=None):  # type: ignore[override]
+    def __call__(self, parser, namespace, values, option_string=None):
         print(
             f"{parser.prog}: warning: {option_string} is deprecated, use {self.replacement}",
             file=sys.stderr,
@@ -135,15 +136,38 @@ def add_output_folder_option(
     """``--out DIR`` (rule 2), a :class:`~pathlib.Path`; ``old``: hidden aliases (``--run``)."""
     from pathlib import Path
 
+    # argparse would not count a hidden alias as giving a required option: with aliases the
+    # requirement is checked after parsing (check_required_options).
     action = parser.add_argument(
         "--out",
         type=Path,
-        required=required,
+        required=required and not old,
         default=None if default is None else Path(default),
         metavar="DIR",
-        help=help,
+        help=f"{help} (required)" if required and old else help,
     )
+    if required and old:
+        _require_after_parsing(parser, action)
     return _aliases(parser, action, old)
+
+
+_REQUIRED = "_covio_required_options"
+
+
+def _require_after_parsing(parser: Parser, action: argparse.Action) -> None:
+    if not isinstance(parser, argparse.ArgumentParser):
+        raise TypeError("an option with aliases that is required needs the parser itself")
+    required = list(parser.get_default(_REQUIRED) or [])
+    parser.set_defaults(**{_REQUIRED: [*required, (action.dest, action.option_strings[0])]})
+
+
+def check_required_options(args: argparse.Namespace) -> str | None:
+    """The usage error for a required option (with hidden aliases) given under no spelling,
+    or ``None``."""
+    missing = [flag for dest, flag in getattr(args, _REQUIRED, []) if getattr(args, dest) is None]
+    if not missing:
+        return None
+    return f"the following arguments are required: {', '.join(missing)}"
 
 
 def add_output_file_option(

@@ -6,7 +6,6 @@ import argparse
 import dataclasses
 import json
 import sys
-from pathlib import Path
 
 from covio.cli.data import add_source_options, source_options
 from covio.cli.options import (
@@ -17,9 +16,10 @@ from covio.cli.options import (
     add_source_format_option,
     resolve_device_option,
 )
-from covio.data.sources import detect_format, open_source
+from covio.data.sources import detect_format
 from covio.losses import LossConfig
 from covio.pretrain import PretrainConfig, pretrain
+from covio.specs import open_sequences
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -112,11 +112,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument(
         "--source",
-        type=Path,
+        type=str,
         action="append",
-        metavar="PATH",
+        metavar="SEQ",
         help="train on a dataset or recording instead of synthetic domains (repeatable; any "
-        "format of `covio data info`, resized to --height x --width)",
+        "format of `covio data info` or a synth:DOMAIN[:seed=S][:frames=N] spec, resized to "
+        "--height x --width)",
     )
     add_source_format_option(
         parser, help="format of --source (default: detected)", old=["--format"]
@@ -163,12 +164,11 @@ def run(args: argparse.Namespace) -> int:
     sequences = None
     if args.source:
         sequences = []
-        for path in args.source:
-            fmt = args.source_format or detect_format(path)
-            opened = open_source(
-                path, fmt, height=args.height, width=args.width, **source_options(args, fmt)
-            )
-            sequences += opened if isinstance(opened, list) else [opened]
+        for spec in args.source:  # a path (its format detected) or a synth: spec
+            fmt = None if spec.startswith("synth:") else args.source_format or detect_format(spec)
+            options = {} if fmt is None else source_options(args, fmt)
+            opened = open_sequences(spec, args.height, args.width, fmt, options)
+            sequences += [sequence for _, sequence in opened]
     pretrain(
         config,
         args.out,
@@ -176,6 +176,7 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         progress=not args.no_progress,
         device=None if args.device == "auto" else device,
+        skip_bad_frames=args.skip_bad_frames,
     )
     print(f"pretrained: {args.out / 'checkpoints'}")
     return 0

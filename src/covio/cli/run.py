@@ -5,24 +5,24 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from covio.cli.adapt import SPEC_HELP, add_learner_options
-    from covio.cli.data import add_source_options
+    from covio.cli.adapt import add_run_options
+    from covio.cli.options import add_hidden_alias
 
     p = subparsers.add_parser(
         "run",
         help="replay sources in real time through the predictor and a background learner",
         description=(
-            "With --async: frames are pushed at their recorded rate (or --rate) to the real-time "
+            "With --async: frames are pushed at their recorded rate (or --rate-hz) to the "
+            "real-time "
             "predictor (PoseNet, latest published weights) while the learner adapts in a "
             "separate process on the newest triplet of consecutive kept frames (gated here, on "
             "every frame), skipping the update steps that arrive while it is busy. Without "
             "--async: the synchronous learner, frame by frame (no schedule): `covio adapt`, "
             "resumable (state every --save-every frames). "
-            "RUN/NN_name/ gets what `covio adapt` writes (trajectories KITTI/TUM, ground truth, "
+            "OUT/NN_name/ gets what `covio adapt` writes (trajectories KITTI/TUM, ground truth, "
             "log.csv, metrics.json, weights/, buffer/) plus, per frame, the predictor's latency, "
             "the weights version used and the triplet the learner trained on "
             "(learner_triplet_0/1/2); metrics.json has the adapted fraction. Sequences run in "
@@ -30,11 +30,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "not resumable (its timing cannot be continued)."
         ),
     )
-    p.add_argument("sequences", nargs="+", metavar="SOURCE", help=SPEC_HELP)
-    p.add_argument("--checkpoint", type=Path, required=True, metavar="CKPT", help="source model")
-    p.add_argument("--run", type=Path, required=True, metavar="DIR", help="run directory")
+    add_run_options(p, out_help="run directory (created)", sequences_metavar="SOURCE")
     p.add_argument("--async", dest="asynchronous", action="store_true", help="asynchronous CoVIO")
-    p.add_argument("--rate", type=float, default=None, metavar="HZ", help="replay rate")
+    rate = p.add_argument(
+        "--rate-hz", type=float, default=None, metavar="HZ", help="replay rate (default: recorded)"
+    )
+    add_hidden_alias(p, "--rate", rate)
     p.add_argument("--publish-every", type=int, default=1, metavar="K", help="adapted steps")
     p.add_argument("--learner-threads", type=int, default=1, help="torch threads of the learner")
     p.add_argument("--predictor-threads", type=int, default=1, help="torch threads here")
@@ -43,13 +44,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="where the predictor runs with --async (default: --device)",
     )
-    p.add_argument(
-        "--drain",
+    drain = p.add_argument(
+        "--drain-s",
         type=float,
         default=0.0,
         metavar="S",
         help="after the last frame, wait up to S seconds for the learner's step",
     )
+    add_hidden_alias(p, "--drain", drain)
     p.add_argument(
         "--learner-delay", type=float, default=0.0, metavar="S", help=argparse.SUPPRESS
     )  # slows the learner down (tests)
@@ -57,9 +59,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--save-every", type=int, default=25, metavar="K", help="frames per commit (no --async)"
     )
     p.add_argument("--no-weights", action="store_true", help="do not write weights/")
-    p.add_argument("--format", default=None, help="format of path specs (default: detected)")
-    add_learner_options(p)
-    add_source_options(p)
     p.set_defaults(func=run)
 
 
@@ -79,13 +78,13 @@ def run(args: argparse.Namespace) -> int:
     if not args.asynchronous:
         run = adapt_run(args, command="run")
         run.run(progress=False, on_sequence=print_sequence_summary)
-        print(f"run: {args.run}")
+        print(f"run: {args.out}")
         return 0
 
-    from covio.data.specs import open_sequences
     from covio.io import atomic_write_text
     from covio.models.checkpoint import load_checkpoint
     from covio.runs import RealtimeRun
+    from covio.specs import open_sequences
 
     device = resolve_device_option(args)
     if args.predictor_device is None:
@@ -97,16 +96,16 @@ def run(args: argparse.Namespace) -> int:
         args.sequences,
         networks.config.height,
         networks.config.width,
-        args.format,
+        args.source_format,
         _source_options(args),
     )
-    args.run.mkdir(parents=True, exist_ok=True)
+    args.out.mkdir(parents=True, exist_ok=True)
     description = {
         "command": "run",
         "asynchronous": True,
         "checkpoint": str(args.checkpoint),
         "sequences": list(args.sequences),
-        "rate_hz": args.rate,
+        "rate_hz": args.rate_hz,
         "publish_every": args.publish_every,
         "learner_threads": args.learner_threads,
         "predictor_threads": args.predictor_threads,
@@ -116,18 +115,18 @@ def run(args: argparse.Namespace) -> int:
         "lengths_m": list(_lengths(args)),
         "skip_bad_frames": args.skip_bad_frames,
     }
-    atomic_write_text(args.run / "run.json", json.dumps(description, indent=2) + "\n")
+    atomic_write_text(args.out / "run.json", json.dumps(description, indent=2) + "\n")
     RealtimeRun(
-        run_dir=args.run,
+        run_dir=args.out,
         networks=networks,
         sequences=sequences,
         online=online,
-        rate_hz=args.rate,
+        rate_hz=args.rate_hz,
         publish_every=args.publish_every,
         learner_threads=args.learner_threads,
         learner_device=device,
         predictor_device=predictor_device,
-        drain_s=args.drain,
+        drain_s=args.drain_s,
         learner_delay_s=args.learner_delay,
         lengths_m=_lengths(args),
         save_weights=not args.no_weights,
@@ -136,5 +135,5 @@ def run(args: argparse.Namespace) -> int:
         on_sequence=print_sequence_summary,
         on_warning=lambda message: print(f"covio run: warning: {message}", file=sys.stderr),
     )
-    print(f"run: {args.run}")
+    print(f"run: {args.out}")
     return 0

@@ -28,9 +28,14 @@ class TransferTable(Protocol):
     :class:`covio.evaluation.continual.TransferMatrix`; plots do not import the numbers'
     module, which imports this one to save its figure)."""
 
-    sequences: tuple[str, ...]
-    t_err_percent: np.ndarray
-    r_err_deg_per_100m: np.ndarray
+    @property
+    def sequences(self) -> tuple[str, ...]: ...
+
+    @property
+    def t_err_percent(self) -> np.ndarray: ...
+
+    @property
+    def r_err_deg_per_100m(self) -> np.ndarray: ...
 
     @property
     def columns(self) -> tuple[str, ...]: ...

@@ -138,7 +138,9 @@ def _lengths_in(path: Path) -> tuple[float, ...] | None:
         return None
     value = data["lengths_m"]
     try:
-        lengths = tuple(float(x) for x in value)  # type: ignore[union-attr]
+        if not isinstance(value, (list, tuple)):
+            raise TypeError
+        lengths = tuple(float(x) for x in value)
     except (TypeError, ValueError):
         raise EvaluationError(
             f"lengths_m must be a list of numbers, got {value!r}", source=path

@@ -14,7 +14,7 @@
 * :func:`run_demo`: the demo experiment (``covio demo``) — :mod:`covio.runs.demo`.
 
 Sequence specs (``synth:DOMAIN[:seed=S][:frames=N]`` or a path) are opened by
-:func:`covio.data.specs.open_sequences`.
+:func:`covio.specs.open_sequences`.
 """
 
 from covio.runs.adapt import AdaptRun, RunProgress, learner_metrics

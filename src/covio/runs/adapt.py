@@ -42,7 +42,6 @@ from typing import Any
 import torch
 
 from covio.data.frame import Sequence
-from covio.data.specs import open_sequences
 from covio.evaluation.kitti import DEFAULT_LENGTHS_M
 from covio.evaluation.rundir import RUN_FILE
 from covio.io import atomic_write_text
@@ -51,6 +50,7 @@ from covio.models.checkpoint import load_checkpoint, save_checkpoint
 from covio.online import Learner, OnlineConfig, StepResult
 from covio.runs.record import SequenceRecord, sequence_metrics, write_sequence_folder
 from covio.runs.sequence import step_frames
+from covio.specs import open_sequences
 
 __all__ = ["AdaptRun", "RunProgress", "learner_metrics"]
 
@@ -122,14 +122,14 @@ class AdaptRun:
     Args:
         run_dir: the run directory (created).
         checkpoint: the source model (any form :func:`covio.models.load_checkpoint` reads).
-        specs: sequence specs, in order (:mod:`covio.data.specs`).
+        specs: sequence specs, in order (:mod:`covio.specs`).
         config: the learner's settings.
         device: where the learner runs (``"auto"``, ``"cpu"``, ``"cuda:N"``; default: the
             CPU). Not part of the run's description: a run may resume on another device.
         save_every: commit the state every this many frames (and after each sequence).
         lengths_m: KITTI segment lengths of the metrics (short sequences need short ones).
         save_weights: write ``weights/`` per sequence.
-        format, source_options: for path specs (:func:`covio.data.specs.open_sequences`).
+        format, source_options: for path specs (:func:`covio.specs.open_sequences`).
         skip_bad_frames: leave out frames that cannot be decoded (counted in metrics.json)
             instead of stopping.
         description: extra entries of ``run.json`` (e.g. the command that made it); they are

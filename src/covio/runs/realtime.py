@@ -69,7 +69,7 @@ class RealtimeRun:
     Attributes:
         run_dir: where the sequence folders go.
         networks: the source networks (the predictor's; the learner loads a copy).
-        sequences: ``(name, sequence)`` in order (:func:`covio.data.specs.open_sequences`).
+        sequences: ``(name, sequence)`` in order (:func:`covio.specs.open_sequences`).
         online: the learner's settings.
         rate_hz: replay rate; ``None``: the recorded timestamps.
         publish_every: publish the decoders after every this many adapted steps.

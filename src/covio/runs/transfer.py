@@ -10,7 +10,6 @@ from typing import Any
 import torch
 
 from covio.data.frame import Sequence
-from covio.data.specs import open_sequences
 from covio.evaluation.continual import TransferMatrix, build_transfer_matrix
 from covio.evaluation.kitti import DEFAULT_LENGTHS_M
 from covio.models.checkpoint import load_checkpoint
@@ -18,6 +17,7 @@ from covio.online import Learner, OnlineConfig
 from covio.runs.adapt import learner_metrics
 from covio.runs.record import SequenceRecord, sequence_metrics, write_sequence_folder
 from covio.runs.sequence import run_learner_on
+from covio.specs import open_sequences
 
 __all__ = ["transfer_matrix"]
 

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from covio.data.frame import Sequence
+from covio.data.sources import open_source
+from covio.synth import SyntheticSequence
 
 __all__ = ["SyntheticSpec", "open_sequences", "parse_synthetic_spec", "safe_name"]
 
@@ -71,16 +73,12 @@ def open_sequences(
     opened: list[tuple[str, Sequence]] = []
     for spec in [specs] if isinstance(specs, str) else list(specs):
         if spec.startswith("synth:"):
-            from covio.synth import SyntheticSequence
-
             parsed = parse_synthetic_spec(spec)
             sequence: Sequence = SyntheticSequence(
                 parsed.domain, parsed.frames, height, width, parsed.seed
             )
             opened.append((parsed.name, sequence))
             continue
-        from covio.data.sources import open_source
-
         found = open_source(spec, format, height=height, width=width, **dict(source_options or {}))
         for one in found if isinstance(found, list) else [found]:
             opened.append((safe_name(one.name), one))
