@@ -4,6 +4,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from covio.cli.data import add_source_options, source_options
@@ -22,6 +24,7 @@ from covio.replay import POLICIES, ReplayConfig
 
 if TYPE_CHECKING:
     from covio.runs import AdaptRun
+    from covio.viewer import LiveView
 
 SPEC_HELP = (
     "sequences in order: synth:DOMAIN[:seed=S][:frames=N] (built-in synthetic world, default "
@@ -141,6 +144,50 @@ def add_run_options(
     add_source_options(parser)
 
 
+def add_viewer_options(parser: argparse.ArgumentParser) -> None:
+    """``--viewer [PORT]`` (a Foxglove WebSocket server on localhost, default port 8765) and
+    ``--mcap FILE`` (the same stream recorded), :class:`covio.viewer.LiveView`."""
+    from pathlib import Path
+
+    from covio.viewer.live import DEFAULT_PORT
+
+    g = parser.add_argument_group("live view (Foxglove; needs covio[robot])")
+    g.add_argument(
+        "--viewer",
+        type=int,
+        nargs="?",
+        const=DEFAULT_PORT,
+        default=None,
+        metavar="PORT",
+        help=f"stream the run to Foxglove at ws://localhost:PORT (default {DEFAULT_PORT}; "
+        "0: any free port)",
+    )
+    g.add_argument(
+        "--mcap", type=Path, default=None, metavar="FILE", help="record the stream to FILE"
+    )
+
+
+@contextlib.contextmanager
+def live_view(args: argparse.Namespace) -> Iterator[LiveView | None]:
+    """The :class:`covio.viewer.LiveView` of ``--viewer`` / ``--mcap`` (``None`` without
+    them), closed at the end (the queued frames published, the MCAP file finished)."""
+    if args.viewer is None and args.mcap is None:
+        yield None
+        return
+    from covio.errors import OptionError
+    from covio.viewer import LiveView
+
+    if args.viewer is not None and not 0 <= args.viewer < 65536:
+        raise OptionError(f"--viewer: not a port: {args.viewer}")
+    view = LiveView(port=args.viewer, mcap_path=args.mcap)
+    if view.port is not None:
+        print(f"live view: ws://127.0.0.1:{view.port} (Foxglove: Open connection)", flush=True)
+    try:
+        yield view
+    finally:
+        view.close()
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "adapt",
@@ -157,6 +204,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_run_options(p, out_help="run directory (created; an existing one resumes)")
     p.add_argument("--save-every", type=int, default=25, metavar="K", help="frames per commit")
     p.add_argument("--no-weights", action="store_true", help="do not write weights/ per sequence")
+    add_viewer_options(p)
     p.set_defaults(func=run_adapt)
 
     t = subparsers.add_parser(
@@ -214,8 +262,11 @@ def print_sequence_summary(folder: str, metrics: dict[str, object]) -> None:
         )
 
 
-def adapt_run(args: argparse.Namespace, **description: object) -> AdaptRun:
-    """The :class:`covio.runs.AdaptRun` that the options describe."""
+def adapt_run(
+    args: argparse.Namespace, observer: LiveView | None = None, **description: object
+) -> AdaptRun:
+    """The :class:`covio.runs.AdaptRun` that the options describe (``observer``: the live
+    view, not part of the run's description)."""
     from covio.runs import AdaptRun
 
     return AdaptRun(
@@ -231,11 +282,14 @@ def adapt_run(args: argparse.Namespace, **description: object) -> AdaptRun:
         source_options=_source_options(args),
         skip_bad_frames=args.skip_bad_frames,
         description=description,
+        observer=observer,
     )
 
 
 def run_adapt(args: argparse.Namespace) -> int:
-    adapt_run(args).run(progress=not args.no_progress, on_sequence=print_sequence_summary)
+    with live_view(args) as view:
+        run = adapt_run(args, view)
+        run.run(progress=not args.no_progress, on_sequence=print_sequence_summary)
     print(f"run: {args.out}")
     return 0
 

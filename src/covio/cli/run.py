@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from covio.viewer import LiveView
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    from covio.cli.adapt import add_run_options
+    from covio.cli.adapt import add_run_options, add_viewer_options
     from covio.cli.options import add_hidden_alias
 
     p = subparsers.add_parser(
@@ -59,28 +63,30 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--save-every", type=int, default=25, metavar="K", help="frames per commit (no --async)"
     )
     p.add_argument("--no-weights", action="store_true", help="do not write weights/")
+    add_viewer_options(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from covio.cli.adapt import (
-        _lengths,
-        _source_options,
-        adapt_run,
-        learner_config,
-        print_sequence_summary,
-    )
-    from covio.cli.options import resolve_device_option
+    from covio.cli.adapt import adapt_run, live_view, print_sequence_summary
 
     torch.set_num_threads(args.predictor_threads)
-    if not args.asynchronous:
-        run = adapt_run(args, command="run")
-        run.run(progress=False, on_sequence=print_sequence_summary)
-        print(f"run: {args.out}")
-        return 0
+    with live_view(args) as view:
+        if not args.asynchronous:
+            adapt_run(args, view, command="run").run(
+                progress=False, on_sequence=print_sequence_summary
+            )
+        else:
+            _run_async(args, view)
+    print(f"run: {args.out}")
+    return 0
 
+
+def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
+    from covio.cli.adapt import _lengths, _source_options, learner_config, print_sequence_summary
+    from covio.cli.options import resolve_device_option
     from covio.io import atomic_write_text
     from covio.models.checkpoint import load_checkpoint
     from covio.runs import RealtimeRun
@@ -131,9 +137,8 @@ def run(args: argparse.Namespace) -> int:
         lengths_m=_lengths(args),
         save_weights=not args.no_weights,
         skip_bad_frames=args.skip_bad_frames,
+        observer=view,
     ).run(
         on_sequence=print_sequence_summary,
         on_warning=lambda message: print(f"covio run: warning: {message}", file=sys.stderr),
     )
-    print(f"run: {args.out}")
-    return 0

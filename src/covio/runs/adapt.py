@@ -49,7 +49,7 @@ from covio.models.bundle import Networks
 from covio.models.checkpoint import load_checkpoint, save_checkpoint
 from covio.online import Learner, OnlineConfig, StepResult
 from covio.runs.record import SequenceRecord, sequence_metrics, write_sequence_folder
-from covio.runs.sequence import step_frames
+from covio.runs.sequence import RunObserver, step_frames
 from covio.specs import open_sequences
 
 __all__ = ["AdaptRun", "RunProgress", "learner_metrics"]
@@ -134,6 +134,8 @@ class AdaptRun:
             instead of stopping.
         description: extra entries of ``run.json`` (e.g. the command that made it); they are
             part of what a resume must match.
+        observer: sees every frame (e.g. :class:`covio.viewer.LiveView`); not part of the
+            description, and the numbers are the same with or without one.
     """
 
     def __init__(
@@ -151,6 +153,7 @@ class AdaptRun:
         source_options: Mapping[str, Any] | None = None,
         skip_bad_frames: bool = False,
         description: Mapping[str, Any] | None = None,
+        observer: RunObserver | None = None,
     ) -> None:
         if not specs:
             raise ValueError("no sequence given")
@@ -168,6 +171,7 @@ class AdaptRun:
         self.source_options = dict(source_options or {})
         self.skip_bad_frames = skip_bad_frames
         self.extra_description = dict(description or {})
+        self.observer = observer
 
     # --- the run description ------------------------------------------------------------------
     def description(self) -> dict[str, Any]:
@@ -327,6 +331,7 @@ class AdaptRun:
             start=next_frame,
             skip_bad_frames=self.skip_bad_frames,
             on_step=after,
+            observer=self.observer,
         )
         bar.close()
 

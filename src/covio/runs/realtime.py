@@ -10,15 +10,21 @@ log (:data:`covio.realtime.playback.LOG_COLUMNS`) and its metrics
 (:meth:`~covio.realtime.playback.PlaybackResult.metrics`: latency, the learner's update steps
 offered / taken / skipped / adapted). Not resumable: a real-time replay cannot be continued
 mid-way with the same timing.
+
+With an ``observer`` (e.g. :class:`covio.viewer.LiveView`) each pushed frame is shown to it
+right after its pose (:class:`~covio.runs.sequence.FrameEvent`: the predictor's pose, latency
+and weights version, the learner's latest report's losses and buffer size); the depth
+decoder it reads is the latest published one (the weight channel, tear-free).
 """
 
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +36,13 @@ from covio.models.checkpoint import save_checkpoint
 from covio.online import OnlineConfig
 from covio.realtime.playback import PlaybackResult
 from covio.runs.record import SequenceRecord, sequence_metrics, write_sequence_folder
+from covio.runs.sequence import FrameEvent, RunObserver
+
+if TYPE_CHECKING:
+    from torch import Tensor
+
+    from covio.realtime import RealtimeConfig, RealtimeOdometry
+    from covio.realtime.predictor import PoseEstimate
 
 __all__ = ["RealtimeRun", "playback_record"]
 
@@ -62,6 +75,53 @@ def playback_record(
     return record
 
 
+def _observed_odometry(
+    networks: Networks,
+    config: RealtimeConfig,
+    observer: RunObserver,
+    name: str,
+    indices: list[int],
+) -> RealtimeOdometry:
+    """A :class:`~covio.realtime.RealtimeOdometry` whose ``push_frame`` shows each frame to
+    ``observer`` after its pose (so the predictor's latency does not include it)."""
+    from covio.realtime import RealtimeOdometry
+
+    class ObservedOdometry(RealtimeOdometry):
+        def push_frame(self, frame: Frame) -> PoseEstimate:
+            estimate = super().push_frame(frame)
+            reports = self.learner.reports if self.learner is not None else []
+            report = reports[-1] if reports else None
+            observer.on_frame(
+                FrameEvent(
+                    sequence=name,
+                    index=indices[estimate.index],
+                    timestamp_s=estimate.timestamp_s,
+                    image=frame.image,
+                    T_world_cam=estimate.T_world_cam,
+                    ground_truth=frame.pose,
+                    kept=estimate.kept,
+                    adapted=report is not None and report.adapted,
+                    losses={} if report is None else report.losses,
+                    buffer_size=None if report is None else report.buffer_size,
+                    weights_version=estimate.weights_version,
+                    latency_s=estimate.latency_s,
+                )
+            )
+            return estimate
+
+    return ObservedOdometry(networks, config)
+
+
+def _published_depth_decoder(odometry: RealtimeOdometry) -> Mapping[str, Tensor]:
+    """The latest published depth decoder (the networks' own when none is published)."""
+    channel = odometry.channel
+    prefix = "depth_decoder."
+    if channel is None or not any(n.startswith(prefix) for n in channel.layout.names):
+        return odometry.networks.depth_decoder.state_dict()
+    _, state = channel.read_state(prefix)
+    return {key[len(prefix) :]: value for key, value in state.items()}
+
+
 @dataclass
 class RealtimeRun:
     """An asynchronous run over sequences in order (the learner's state carried along).
@@ -80,6 +140,8 @@ class RealtimeRun:
         lengths_m: KITTI segment lengths of the metrics.
         save_weights: write ``weights/`` (the published decoders) per sequence.
         skip_bad_frames: leave out frames that cannot be decoded.
+        observer: sees every pushed frame (module docstring); the numbers are the same
+            without one.
     """
 
     run_dir: Path
@@ -96,6 +158,7 @@ class RealtimeRun:
     lengths_m: tuple[float, ...] = DEFAULT_LENGTHS_M
     save_weights: bool = True
     skip_bad_frames: bool = False
+    observer: RunObserver | None = None
 
     def run(
         self,
@@ -128,18 +191,28 @@ class RealtimeRun:
                 extra_delay_s=self.learner_delay_s,
                 device=self.learner_device,
             )
-            odometry = RealtimeOdometry(
-                self.networks,
-                RealtimeConfig(
-                    learner=settings,
-                    adapt=self.online.adapt,
-                    predictor_device=self.predictor_device,
-                ),
+            config = RealtimeConfig(
+                learner=settings,
+                adapt=self.online.adapt,
+                predictor_device=self.predictor_device,
             )
+            observer = self.observer
+            if observer is None:
+                odometry = RealtimeOdometry(self.networks, config)
+            else:
+                odometry = _observed_odometry(self.networks, config, observer, name, indices)
             directory = self.run_dir / folder
             odometry.start(state_path=state)
             try:
-                result = play(odometry, frames, rate_hz=self.rate_hz, drain_s=self.drain_s)
+                if observer is not None:
+                    observer.begin_sequence(
+                        name, self.networks, functools.partial(_published_depth_decoder, odometry)
+                    )
+                try:
+                    result = play(odometry, frames, rate_hz=self.rate_hz, drain_s=self.drain_s)
+                finally:
+                    if observer is not None:
+                        observer.end_sequence()  # before the channel closes
             finally:
                 odometry.stop(save_to=directory if self.online.adapt else None)
             # The step in flight at the end reports during stop(); the triplet left waiting
