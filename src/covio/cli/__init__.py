@@ -26,7 +26,9 @@ SUBCOMMANDS = [
     "pretrain",
     "adapt",
     "run",
+    "experiment",
     "data",
+    "export",
 ]
 
 

@@ -173,6 +173,35 @@ class TransferMatrix:
             (self.sequences[row], *self.cell(row, column)) for row, column in self.adapted_cells
         ]
 
+    def transfer(self) -> dict[str, float]:
+        """Forward and backward transfer of the t_err (``fwt_t_err``, ``bwt_t_err``, in
+        percentage points) and the r_err (``fwt_r_err``, ``bwt_r_err``, deg/100 m), with
+        errors in place of GEM's accuracies, signed so that positive is good:
+
+        * forward: over the steps ``k ≥ 1``, the only-source error on the step's sequence minus
+          the error on it just before step ``k`` (after step ``k − 1``, not yet adapted on):
+          what the earlier adaptation did for a sequence not seen yet;
+        * backward: over the steps ``k`` before the last, the online error of step ``k`` minus
+          the error on its sequence after the last step: negative is forgetting.
+
+        NaN where there is no such step (one step only) or a needed cell is NaN.
+        """
+        out: dict[str, float] = {}
+        for key, errors in (("t_err", self.t_err_percent), ("r_err", self.r_err_deg_per_100m)):
+            forward = [
+                errors[self.sequences.index(step), 0] - errors[self.sequences.index(step), k]
+                for k, step in enumerate(self.steps)
+                if k >= 1
+            ]
+            last = len(self.steps)
+            backward = [
+                errors[self.sequences.index(step), k + 1] - errors[self.sequences.index(step), last]
+                for k, step in enumerate(self.steps[:-1])
+            ]
+            out[f"fwt_{key}"] = float(np.mean(forward)) if forward else float("nan")
+            out[f"bwt_{key}"] = float(np.mean(backward)) if backward else float("nan")
+        return out
+
     def cell(self, row: int, column: int) -> tuple[float, float]:
         return float(self.t_err_percent[row, column]), float(self.r_err_deg_per_100m[row, column])
 

@@ -1,0 +1,228 @@
+"""``covio experiment``: specs, jobs, resumption, parallel jobs, tables against the jobs' files."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from covio.evaluation.continual import TransferMatrix, adaptation_quality, retention_quality
+from covio.evaluation.tables import SeedTable
+from covio.models.bundle import ModelConfig, Networks
+from covio.models.checkpoint import save_checkpoint
+from covio.runs.experiment import builtin_specs, load_experiments, load_spec, run_experiment
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.manual_seed(0)
+    return save_checkpoint(
+        Networks(ModelConfig(height=64, width=64)), tmp_path_factory.mktemp("ckpt") / "ckpt"
+    )
+
+
+def _spec(tmp_path: Path, checkpoint: Path, table: str = "continual", **extra: object) -> Path:
+    data = {
+        "name": "tiny",
+        "table": table,
+        "checkpoint": str(checkpoint),
+        "sequences": ["synth:forest_road:seed=1:frames=6", "synth:snowy_road:seed=2:frames=6"],
+        "seeds": [0, 1, 2],
+        "lengths_m": [1, 2],
+        "learner": {"update_cycles": 1, "replay": {"threshold": 1.01}},
+        "variants": [
+            {"name": "only-source", "mode": "only-source"},
+            {"name": "covio", "learner": {"batch_size": 2}},
+        ],
+        **extra,
+    }
+    path = tmp_path / f"{table}.yaml"
+    path.write_text(json.dumps(data))  # JSON is YAML
+    return path
+
+
+def _metrics(folder: Path) -> dict:
+    return json.loads((folder / "metrics.json").read_text())
+
+
+def test_tables_are_the_numbers_of_the_jobs_files(tmp_path: Path, checkpoint: Path) -> None:
+    spec = load_spec(_spec(tmp_path, checkpoint))
+    assert [j.name for j in spec.jobs()][:2] == ["only-source__s0", "only-source__s1"]
+    tables = run_experiment(spec, tmp_path / "out")
+    assert tables is not None
+    t_err = next(t for t in tables if t.name == "tiny_t_err")
+    quality = next(t for t in tables if t.name == "tiny_quality")
+    jobs = tmp_path / "out" / "jobs"
+    for s, seed in enumerate(spec.seeds):
+        for r, variant in enumerate(["only-source", "covio"]):
+            job = jobs / f"{variant}__s{seed}"
+            online = [
+                _metrics(job / f"00_forest_road_s{1 + 100 * seed}"),
+                _metrics(job / f"01_snowy_road_s{2 + 100 * seed}"),
+            ]
+            after = _metrics(job / "after" / f"00_forest_road_s{1 + 100 * seed}")
+            assert after["optimizer_updates"] == online[1]["optimizer_updates"]
+            row = t_err.values[s, r]
+            assert list(row) == [
+                online[0]["t_err_percent"],
+                online[1]["t_err_percent"],
+                after["t_err_percent"],
+            ]
+            aq = adaptation_quality(
+                [m["t_err_percent"] for m in online], [m["r_err_deg_per_100m"] for m in online]
+            )
+            rq = retention_quality(
+                [(after["t_err_percent"], after["r_err_deg_per_100m"])],
+                [(online[0]["t_err_percent"], online[0]["r_err_deg_per_100m"])],
+            )
+            np.testing.assert_allclose(quality.values[s, r], [*aq, *rq])
+    # Only-source learns nothing: its error after all equals its online error, RQ is 0.
+    np.testing.assert_array_equal(t_err.values[:, 0, 0], t_err.values[:, 0, 2])
+    np.testing.assert_array_equal(quality.values[:, 0, 2], 0.0)
+    # The seeds differ (rendering and learner), the mean and std are over them.
+    assert len(set(t_err.values[:, 1, 0])) == 3
+    np.testing.assert_allclose(t_err.mean, t_err.values.mean(0))
+    np.testing.assert_allclose(t_err.std, t_err.values.std(0, ddof=1))
+    written = json.loads((tmp_path / "out" / "tables" / "tiny_t_err.json").read_text())
+    assert SeedTable.from_dict(written).values.tolist() == t_err.values.tolist()
+    for suffix in ("md", "png"):
+        assert (tmp_path / "out" / "tables" / f"tiny_t_err.{suffix}").stat().st_size > 100
+    page = (tmp_path / "out" / "report.html").read_text()
+    assert page.count("<img") == len(tables) and "only-source" in page
+
+
+@pytest.mark.slow
+def test_a_killed_experiment_resumes_and_two_jobs_at_once_give_the_same_tables(
+    tmp_path: Path, checkpoint: Path
+) -> None:
+    spec_path = _spec(tmp_path, checkpoint)
+    reference = run_experiment(load_spec(spec_path), tmp_path / "reference")
+    assert reference is not None
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "covio.cli", "experiment", str(spec_path), "--out", str(out)]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    first = out / "jobs" / "only-source__s0" / "done.json"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not first.is_file() and process.poll() is None:
+        time.sleep(0.05)
+    assert process.poll() is None, "finished before it could be killed"
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    finished = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("jobs/*/done.json")}
+    assert "only-source__s0" in finished and len(finished) < 6
+    result = subprocess.run([*command, "--jobs", "2"], env=env, capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "only-source__s0: done before" in result.stdout
+    for name, mtime in finished.items():  # finished jobs were not run again
+        assert (out / "jobs" / name / "done.json").stat().st_mtime_ns == mtime
+    for table in reference:
+        ours = json.loads((out / "tables" / f"{table.name}.json").read_text())
+        assert ours["values"] == table.to_dict()["values"], table.name
+
+
+@pytest.mark.slow
+def test_transfer_experiment_table_holds_the_matrices(tmp_path: Path, checkpoint: Path) -> None:
+    spec = load_spec(_spec(tmp_path, checkpoint, "transfer", seeds=[0, 1, 2]))
+    tables = run_experiment(spec, tmp_path / "out")
+    assert tables is not None
+    t_err = next(t for t in tables if t.name == "tiny_t_err")
+    transfer = next(t for t in tables if t.name == "tiny_transfer")
+    for s, seed in enumerate(spec.seeds):
+        matrix = TransferMatrix.load(
+            tmp_path / "out" / "jobs" / f"covio__s{seed}" / "transfer.json"
+        )
+        np.testing.assert_array_equal(t_err.values[s, 1], matrix.t_err_percent.ravel())
+        fwt = matrix.transfer()["fwt_t_err"]
+        assert transfer.values[s, 1, list(transfer.columns).index("FWT t_err")] == fwt
+
+
+def test_seed_table_statistics_and_formats() -> None:
+    values = np.array([[[1.0, np.nan]], [[3.0, 2.0]], [[5.0, np.nan]]])
+    table = SeedTable("t", "title", ("row",), ("a", "b"), (0, 1, 2), values, units="%")
+    np.testing.assert_allclose(table.mean, [[3.0, 2.0]])
+    assert table.std[0, 0] == pytest.approx(2.0) and np.isnan(table.std[0, 1])
+    assert table.cell_text(0, 0) == "3.00 ± 2.00" and table.cell_text(0, 1) == "2.00 (1/3)"
+    assert "| row | 3.00 ± 2.00 | 2.00 (1/3) |" in table.to_markdown()
+    again = SeedTable.from_dict(json.loads(json.dumps(table.to_dict())))
+    np.testing.assert_array_equal(again.values, values)
+    with pytest.raises(ValueError, match="values"):
+        SeedTable("t", "x", ("r",), ("a",), (0,), np.zeros((2, 1, 1)))
+
+
+def test_transfer_of_a_hand_made_matrix() -> None:
+    # Rows a, b; columns: only source, after a, after b.
+    t = np.array([[10.0, 4.0, 6.0], [20.0, 15.0, 5.0]])
+    matrix = TransferMatrix(("a", "b"), ("a", "b"), t, t / 10)
+    values = matrix.transfer()
+    assert values["fwt_t_err"] == 20.0 - 15.0  # b before it was learnt, vs only source
+    assert values["bwt_t_err"] == 4.0 - 6.0  # a forgot 2 points learning b
+    assert values["fwt_r_err"] == pytest.approx(0.5)
+    single = TransferMatrix(("a",), ("a",), t[:1, :2], t[:1, :2])
+    assert np.isnan(single.transfer()["fwt_t_err"]) and np.isnan(single.transfer()["bwt_t_err"])
+
+
+def test_spec_errors_name_the_file_and_field(
+    tmp_path: Path, checkpoint: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    from covio.cli import main
+
+    good = json.loads(_spec(tmp_path, checkpoint).read_text())
+    cases = {
+        "unknown": ({**good, "colour": 1}, r"unknown field\(s\) \['colour'\]"),
+        "mode": ({**good, "variants": [{"name": "x", "mode": "fast"}]}, "mode must be one of"),
+        "twice": ({**good, "variants": [{"name": "x"}, {"name": "x"}]}, "must be unique"),
+        "setting": ({**good, "learner": {"batch_size": 0}}, "batch_size must be >= 1"),
+        "env": ({**good, "sequences": ["${COVIO_NO_SUCH_ROOT}/sequences/04"]}, "COVIO_NO_SUCH"),
+    }
+    monkeypatch.delenv("COVIO_NO_SUCH_ROOT", raising=False)
+    for name, (data, message) in cases.items():
+        path = tmp_path / f"{name}.yaml"
+        path.write_text(json.dumps(data))
+        with pytest.raises(ValueError, match=message) as info:
+            load_spec(path)
+        assert str(path) in str(info.value)
+    assert main(["experiment", "no_such_spec", "--out", str(tmp_path / "x")]) == 1
+    assert "no_such_spec: no such spec file or built-in spec" in capsys.readouterr().err
+    out = tmp_path / "o"
+    assert (
+        main(["experiment", str(tmp_path / "continual.yaml"), "--out", str(out), "--dry-run"]) == 0
+    )
+    (tmp_path / "continual.yaml").write_text(json.dumps({**good, "seeds": [0]}))
+    run_experiment(load_spec(tmp_path / "continual.yaml"), out, only=["only-source__s0"])
+    (tmp_path / "continual.yaml").write_text(json.dumps({**good, "seeds": [0, 1]}))
+    with pytest.raises(ValueError, match="different seeds"):
+        run_experiment(load_spec(tmp_path / "continual.yaml"), out)
+
+
+def test_builtin_specs_load_and_smoke_is_all_five() -> None:
+    names = set(builtin_specs())
+    assert {"transfer", "continual", "batch-size", "buffer", "update-cycles", "smoke"} <= names
+    smoke = load_experiments("smoke")
+    assert [e.name for e in smoke] == [
+        "transfer",
+        "continual",
+        "batch-size",
+        "buffer",
+        "update-cycles",
+    ]
+    for experiment in smoke:
+        assert all(":frames=12" in s for s in experiment.sequences)
+        assert len(experiment.seeds) >= 3 and experiment.lengths_m == (5.0, 10.0)
+    cycles = next(e for e in smoke if e.name == "update-cycles")
+    assert [j.online.update_cycles for j in cycles.jobs()][::3] == [1, 2, 3, 5, 10]
+    buffer = load_spec("buffer")
+    configs = {j.variant: j.online.replay for j in buffer.jobs()}
+    assert configs["fifo N=25"].policy == "fifo" and configs["fifo N=25"].max_size == 25
+    assert configs["diversity N=25 no test"].use_diversity_test is False
+    assert load_spec("batch-size", {"frames": 7}).sequences[0].endswith(":frames=7")
