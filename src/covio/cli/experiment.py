@@ -136,10 +136,11 @@ def run(args: argparse.Namespace) -> int:
                 if suite and not only:
                     continue
             progress = _Progress(exp.name, len(exp.jobs() if only is None else only))
-            tables = run_experiment(exp, out, jobs=args.jobs, only=only, on_job=progress)
-            if tables is None:
+            collected = run_experiment(exp, out, jobs=args.jobs, only=only, on_job=progress)
+            if collected is None:
                 print(f"{exp.name}: jobs still missing; run the others, then --tables-only")
                 continue
+            tables = collected
         all_tables += tables
         for table in tables:
             print()

@@ -16,6 +16,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -119,24 +120,24 @@ class SeedTable:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, object]) -> SeedTable:
+    def from_dict(cls, data: dict[str, Any]) -> SeedTable:
         values = np.array(
             [
                 [[np.nan if v is None else v for v in row] for row in seed]
                 for seed in data["values"]
-            ],  # type: ignore[attr-defined]
+            ],
             dtype=np.float64,
         )
         better = data.get("lower_is_better")
         return cls(
             name=str(data["name"]),
             title=str(data["title"]),
-            rows=tuple(data["rows"]),  # type: ignore[arg-type]
-            columns=tuple(data["columns"]),  # type: ignore[arg-type]
-            seeds=tuple(int(s) for s in data["seeds"]),  # type: ignore[attr-defined]
+            rows=tuple(data["rows"]),
+            columns=tuple(data["columns"]),
+            seeds=tuple(int(s) for s in data["seeds"]),
             values=values,
             units=str(data.get("units", "")),
-            lower_is_better=None if better is None else tuple(better),  # type: ignore[arg-type]
+            lower_is_better=None if better is None else tuple(better),
         )
 
     def figure_png(self) -> bytes:

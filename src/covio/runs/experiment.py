@@ -599,12 +599,12 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
     }
     tables = []
     for key, columns in groups.items():
-        values = np.full((len(spec.seeds), len(rows), len(columns)), np.nan)
+        table_values = np.full((len(spec.seeds), len(rows), len(columns)), np.nan)
         for s, seed in enumerate(spec.seeds):
             for r, row in enumerate(rows):
                 job_cells = cells[(row, seed)]
                 for c, column in enumerate(columns):
-                    values[s, r, c] = job_cells.get(column, np.nan)
+                    table_values[s, r, c] = job_cells.get(column, np.nan)
         tables.append(
             SeedTable(
                 name=f"{spec.name}_{key}",
@@ -612,7 +612,7 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
                 rows=rows,
                 columns=tuple(columns),
                 seeds=spec.seeds,
-                values=values,
+                values=table_values,
                 units=units[key],
             )
         )
