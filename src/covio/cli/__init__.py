@@ -29,6 +29,7 @@ SUBCOMMANDS = [
     "experiment",
     "data",
     "export",
+    "export",
 ]
 
 
