@@ -196,7 +196,7 @@ def test_client_receives_every_channel_and_the_mcap_has_one_message_per_frame(
     networks: Networks, tmp_path: Path
 ) -> None:
     recording = tmp_path / "run.mcap"
-    view = LiveView(port=0, mcap_path=recording)
+    view = LiveView(port=0, mcap_path=recording, depth_budget=None)  # depth on every frame
     try:
         client = FoxgloveClient(view.port or 0)
         server_info = json.loads(str(client.receive()))
@@ -259,4 +259,7 @@ def test_covio_adapt_and_run_async_record_an_mcap_file(networks: Networks, tmp_p
         )
         assert done.returncode == 0, done.stderr
         assert "live view: ws://127.0.0.1:" in done.stdout
-        assert _mcap_counts(recording) == {topic: FRAMES for topic in TOPICS}, command
+        counts = _mcap_counts(recording)
+        # the depth pass keeps to its time budget: not necessarily every frame
+        assert 1 <= counts.pop("/covio/depth/image") <= FRAMES, command
+        assert counts == {t: FRAMES for t in TOPICS if t != "/covio/depth/image"}, command

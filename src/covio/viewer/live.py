@@ -8,8 +8,12 @@ waits for a client either (each client has its own bounded backlog, oldest data 
 stalled or absent client, or a slow depth pass, never blocks the learner or the predictor.
 
 Depth: the view runs its own copy of DepthNet on the CPU (the frozen encoder copied once, the
-decoder's weights refreshed from the run every ``depth_refresh_every`` frames: the synchronous
-learner's networks, or the asynchronous run's latest published decoder). A refresh may land
+decoder's weights refreshed from the run every ``depth_refresh_every`` depth passes: the
+synchronous learner's networks, or the asynchronous run's latest published decoder). The pass
+keeps to ``depth_budget`` of the wall time (after a pass of ``d`` seconds the next waits
+``d / depth_budget − d``): at the default 5 % the synchronous learner (≈0.5 s/frame at 192×64)
+gets a depth image every frame, the 10 Hz asynchronous run about every sixth frame, so the
+view does not take the CPU the predictor and the learner need. A refresh may land
 between two of the learner's parameter updates (it is only looked at); the run's own networks
 are never written.
 
@@ -149,9 +153,11 @@ class LiveView:
         mcap_path: record to this MCAP file (replaced if it exists; ``None``: no recording).
         host: the server's address (default: this machine only).
         queue_size: frames waiting for the view's thread; when full the oldest is dropped.
-        depth_every: a depth image for every this many frames (0: none; 1: every frame).
+        depth_every: a depth image for at most every this many frames (0: none).
+        depth_budget: the fraction of wall time the depth pass may take (``None``: no limit,
+            every ``depth_every``-th frame gets one).
         depth_refresh_every: refresh the view's depth decoder from the run every this many
-            frames (and at each sequence's first frame).
+            depth passes (and at each sequence's first).
         message_backlog_size: messages the server holds per client before it drops the oldest.
 
     Use it as a context manager, or call :meth:`close` (it publishes the frames still queued,
@@ -166,6 +172,7 @@ class LiveView:
         host: str = "127.0.0.1",
         queue_size: int = 16,
         depth_every: int = 1,
+        depth_budget: float | None = 0.05,
         depth_refresh_every: int = 10,
         message_backlog_size: int = 256,
     ) -> None:
@@ -182,7 +189,12 @@ class LiveView:
             RawImageChannel,
         )
 
+        if depth_budget is not None and not 0 < depth_budget <= 1:
+            raise ValueError(f"depth_budget must be in (0, 1], got {depth_budget}")
         self.depth_every = depth_every
+        self.depth_budget = depth_budget
+        self._next_depth_s = 0.0
+        self.depth_images = 0
         self.depth_refresh_every = depth_refresh_every
         self.context = fox.Context()
         self.server: Any = None
@@ -227,6 +239,7 @@ class LiveView:
         self._decoder_state: Callable[[], Mapping[str, Tensor]] | None = None
         self.dropped = 0
         self.published = 0
+        self.busy_s = 0.0  # the view's thread's time on frames (depth pass, messages)
         self.errors: list[str] = []
         # state of the view's thread
         self._depth_view: _DepthView | None = None
@@ -313,12 +326,14 @@ class LiveView:
                 if not self._queue:
                     return
                 generation, event = self._queue.popleft()
+            began = time.perf_counter()
             try:
                 self._publish(generation, event)
             except Exception as exc:  # a broken view must not stop the run
                 if len(self.errors) < 10:
                     log.warning("covio viewer: frame %d not shown: %r", event.index, exc)
                 self.errors.append(repr(exc))
+            self.busy_s += time.perf_counter() - began
 
     def _refresh_depth(self, force: bool) -> None:
         self._since_refresh += 1
@@ -387,11 +402,17 @@ class LiveView:
         map_world = np.eye(4)
         map_world[:3, :3] = R_MAP_WORLD
         self._image.log(raw(event.image), log_time=now_ns)
-        if self.depth_every and self.published % self.depth_every == 0:
+        due = time.perf_counter() >= self._next_depth_s or new_sequence
+        if self.depth_every and self.published % self.depth_every == 0 and due:
             self._refresh_depth(force=new_sequence)
             if self._depth_view is not None:
+                began = time.perf_counter()
                 disparity = self._depth_view.disparity(event.image)
                 self._depth.log(raw(colourise_disparity(disparity)), log_time=now_ns)
+                self.depth_images += 1
+                if self.depth_budget is not None:
+                    took = time.perf_counter() - began
+                    self._next_depth_s = began + took / self.depth_budget
         self._transforms.log(
             FrameTransforms(
                 transforms=[transform("map", "world", map_world), transform("world", "camera", T)]
