@@ -361,6 +361,12 @@ def test_export_ros2bag_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert main(["export", "ros2bag", str(tmp_path / "nothing"), str(tmp_path / "o2")]) == 1
     err = capsys.readouterr().err
     assert err.startswith("covio export: error:") and err.count("\n") == 1, err
+    (tmp_path / "kitti_only" / "00_a").mkdir(parents=True)
+    (run / "00_turn" / "trajectory_kitti.txt").rename(
+        tmp_path / "kitti_only/00_a/trajectory_kitti.txt"
+    )
+    assert main(["export", "ros2bag", str(tmp_path / "kitti_only"), str(tmp_path / "o4")]) == 1
+    assert "no trajectory_tum.txt" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert main(["export", "ros2bag", str(tmp_path / "empty"), str(tmp_path / "o3")]) == 1
     assert "no sequence folder" in capsys.readouterr().err

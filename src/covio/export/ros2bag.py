@@ -309,9 +309,13 @@ def export_ros2bag(
 
     run_dir, out = Path(run_dir), Path(out)
     sequences = find_run_sequences(run_dir)
-    tum = [s for s in sequences if (s.directory / "trajectory_tum.txt").is_file()]
-    if not tum:
-        raise ExportError(f"{run_dir}: no sequence folder with trajectory_tum.txt")
+    for sequence in sequences:
+        if not (sequence.directory / "trajectory_tum.txt").is_file():
+            raise ExportError(
+                f"{sequence.directory}: no trajectory_tum.txt (a bag needs the TUM file's "
+                "timestamps; KITTI files have none)"
+            )
+    tum = sequences
     existing = [out / s.name for s in tum if (out / s.name).exists()]
     if existing:
         raise ExportError(f"{existing[0]} exists already; not overwriting")
