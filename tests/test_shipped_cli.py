@@ -1,0 +1,60 @@
+"""The shipped model by name (``--checkpoint shipped``) in every command that takes a
+checkpoint, and ``covio checkpoint convert`` to and from ``.covz``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from covio.cli import main
+from covio.models.bundle import ModelConfig, Networks
+from covio.models.checkpoint import load_checkpoint, save_checkpoint
+from covio.synth import SyntheticSequence
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+SEQ = "synth:night_city:seed=1:frames=4"
+FAST = ["--update-cycles", "1", "--lengths", "1", "--no-weights"]
+
+
+def test_convert_to_covz_and_back(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    nets = Networks(ModelConfig(height=64, width=64))
+    source = save_checkpoint(nets, tmp_path / "ckpt")
+    covz = tmp_path / "m.covz"
+    assert main(["checkpoint", "convert", str(source), str(covz), "--to", "covz", "--fast"]) == 0
+    back = tmp_path / "back"
+    assert main(["checkpoint", "convert", str(covz), str(back), "--to", "covio"]) == 0
+    loaded = load_checkpoint(back)
+    for key, value in nets.state_dict().items():
+        other = loaded.state_dict()[key]
+        expected = value.half().float() if value.is_floating_point() else value
+        assert torch.equal(other, expected), key
+
+
+@pytest.mark.slow
+def test_checkpoint_shipped_works_in_every_command(tmp_path: Path, capsys) -> None:
+    common = ["--checkpoint", "shipped", *FAST]
+    assert main(["adapt", *common, "--no-progress", "--out", str(tmp_path / "a"), SEQ]) == 0
+    assert json.loads((tmp_path / "a" / "run.json").read_text())["checkpoint"] == "shipped"
+    assert main(["run", *common, "--out", str(tmp_path / "r"), SEQ]) == 0
+    transfer = ["transfer", *common[:-1], "--no-progress", "--out", str(tmp_path / "t"), SEQ]
+    assert main(transfer) == 0
+    assert (tmp_path / "t" / "transfer.json").is_file()
+    argv = ["demo", "--checkpoint", "shipped", "--frames", "4", "--update-cycles", "1"]
+    assert (
+        main([*argv, "--modes", "only-source", "--no-progress", "--out", str(tmp_path / "d")]) == 0
+    )
+    assert "shipped" in json.loads((tmp_path / "d" / "results.json").read_text())["model"]
+    frames = SyntheticSequence("night_city", 2, 64, 192, seed=1)
+    for i in range(2):
+        Image.fromarray(frames[i].image).save(tmp_path / f"{i}.png")
+    infer = ["infer", "--checkpoint", "shipped", "--out", str(tmp_path / "i")]
+    assert main([*infer, str(tmp_path / "0.png"), str(tmp_path / "1.png")]) == 0
+    pose = np.loadtxt(tmp_path / "i" / "pose.txt")
+    assert pose.shape == (4, 4) and np.allclose(pose[3], [0, 0, 0, 1])
+    assert "Traceback" not in capsys.readouterr().err
