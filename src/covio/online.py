@@ -227,6 +227,10 @@ class StepResult:
             (feature + buffer update + draw), ``encode`` (frozen encoders), ``cycles``.
         buffer_size: samples in the replay buffer after this step.
         added: the current triplet entered the buffer.
+        max_similarity: the offered triplet's maximum similarity to the buffer before it was
+            offered, as the threshold test saw it (the cosine of the features, or the
+            configured rule's similarity: :attr:`covio.replay.ReplayConfig.similarity_rule`);
+            NaN when no triplet was offered or the buffer was empty.
         evicted: keys removed from the buffer by this step.
         replay_samples: replay samples in the batch; ``replay_short``: fewer than ``b − 1``
             were available.
@@ -245,6 +249,7 @@ class StepResult:
     seconds: dict[str, float] = field(default_factory=dict)
     buffer_size: int = 0
     added: bool = False
+    max_similarity: float = math.nan
     evicted: list[str] = field(default_factory=list)
     replay_samples: int = 0
     replay_short: bool = False
@@ -267,6 +272,7 @@ class StepResult:
         "seconds_cycles",
         "buffer_size",
         "added",
+        "max_similarity",
         "evicted",
         "replay_samples",
         "replay_short",
@@ -292,6 +298,7 @@ class StepResult:
             "seconds_cycles": self.seconds.get("cycles", 0.0),
             "buffer_size": float(self.buffer_size),
             "added": float(self.added),
+            "max_similarity": self.max_similarity,
             "evicted": float(len(self.evicted)),
             "replay_samples": float(self.replay_samples),
             "replay_short": float(self.replay_short),
@@ -595,6 +602,7 @@ class Learner:
                 )
             )
             result.added, result.evicted = added, evicted
+            result.max_similarity = self.buffer.last_max_similarity
             draw = self.buffer.sample(cfg.batch_size - 1, exclude=key)
             samples = draw.samples
             result.replay_samples = len(samples)

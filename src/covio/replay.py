@@ -48,15 +48,27 @@ from covio.io import atomic_write, atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "POLICIES",
+    "QUANTILES",
+    "SIMILARITY_RULES",
+    "BufferSummary",
     "DiversitySelector",
     "ReplayBuffer",
     "ReplayConfig",
     "ReplaySample",
     "SampleDraw",
+    "buffer_directory",
+    "pairwise_values",
+    "read_buffer",
+    "similarity_statistics",
+    "summarise_buffer",
 ]
 
 Policy = Literal["diversity", "fifo", "reservoir"]
 POLICIES: tuple[Policy, ...] = ("diversity", "fifo", "reservoir")
+SimilarityRule = Literal["paper", "centred"]
+SIMILARITY_RULES: tuple[SimilarityRule, ...] = ("paper", "centred")
+# A centred feature shorter than this (features are unit vectors) is treated as the mean itself.
+_CENTRED_EPS = 1e-9
 BUFFER_FORMAT_VERSION = 1
 
 
@@ -75,6 +87,10 @@ class ReplayConfig:
         max_bytes: optional storage budget of :class:`ReplayBuffer`: the compressed size of all
             stored images in bytes; samples are evicted by the policy's rule until it holds
             (``None``: no budget; :class:`DiversitySelector` ignores it).
+        similarity_rule: the similarity of the threshold test and of the diversity eviction:
+            ``"paper"`` (default: the cosine of the features) or ``"centred"`` (the cosine of
+            the features minus the running mean of every feature offered so far; see
+            :meth:`DiversitySelector.offer`).
 
     The random seed is not a setting here: it is passed next to the configuration (one seed
     per learner, :attr:`covio.online.OnlineConfig.seed`).
@@ -85,6 +101,7 @@ class ReplayConfig:
     policy: Policy = "diversity"
     use_diversity_test: bool = True
     max_bytes: int | None = None
+    similarity_rule: SimilarityRule = "paper"
 
     def __post_init__(self) -> None:
         for name in ("max_size", "max_bytes"):
@@ -107,6 +124,11 @@ class ReplayConfig:
             )
         if self.policy not in POLICIES:
             raise ValueError(f"policy: unknown {self.policy!r}; choose one of {list(POLICIES)}")
+        if self.similarity_rule not in SIMILARITY_RULES:
+            raise ValueError(
+                f"similarity_rule: unknown {self.similarity_rule!r}; "
+                f"choose one of {list(SIMILARITY_RULES)}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (plain numbers, strings, booleans and ``None``)."""
@@ -127,11 +149,18 @@ class DiversitySelector:
     possible.
 
     Args:
-        config: capacity, threshold, policy and diversity test (:class:`ReplayConfig`; its
-            ``max_bytes`` is the buffer's business and ignored here).
+        config: capacity, threshold, policy, diversity test and similarity rule
+            (:class:`ReplayConfig`; its ``max_bytes`` is the buffer's business and ignored
+            here).
         seed: random seed of the reservoir policy.
 
     Features are L2-normalised on entry (a zero vector is rejected).
+
+    Counters (:meth:`counters`; ``None`` where a buffer saved before they existed cannot
+    know them): ``offers`` (every call of :meth:`offer`), ``rejected`` (failed the threshold
+    test), ``admitted`` (passed it), ``evicted`` (removed by the policy's rule, a newcomer
+    removed at once included), ``removed`` (by :meth:`remove`). Always
+    ``len == admitted − evicted − removed`` and ``offers == admitted + rejected``.
     """
 
     def __init__(self, config: ReplayConfig = ReplayConfig(), *, seed: int = 0) -> None:
@@ -147,6 +176,17 @@ class DiversitySelector:
         self._count = 0  # slots in use
         self._offered = 0  # newcomers that passed the diversity test (reservoir's n)
         self._arrivals = 0
+        self._offers: int | None = 0
+        self._rejected: int | None = 0
+        self._evicted: int | None = 0
+        self._removed: int | None = 0
+        # Sum and count of every offered feature: the running mean of the "centred" rule.
+        self._feature_sum = np.zeros(0)
+        self._feature_count = 0
+        self.last_max_similarity = math.nan
+        """The rule's maximum similarity of the last offered feature to the kept ones (what
+        was compared with the threshold; NaN before the first offer and when it met an empty
+        selector)."""
 
     # --- settings -----------------------------------------------------------------------------
     @property
@@ -165,6 +205,10 @@ class DiversitySelector:
     def use_diversity_test(self) -> bool:
         return self.config.use_diversity_test
 
+    @property
+    def similarity_rule(self) -> SimilarityRule:
+        return self.config.similarity_rule
+
     # --- queries ------------------------------------------------------------------------------
     def __len__(self) -> int:
         return self._count
@@ -181,12 +225,37 @@ class DiversitySelector:
         """``(N, N)`` cosine similarities of the kept keys (slot order, diagonal 1)."""
         return self._similarity[: self._count, : self._count].copy()
 
+    def running_mean(self) -> np.ndarray | None:
+        """``(d,)`` mean of every feature offered so far (the "centred" rule's centre;
+        ``None`` before the first offer)."""
+        if self._feature_count == 0:
+            return None
+        return self._feature_sum / self._feature_count
+
+    def rule_similarity_matrix(self) -> np.ndarray:
+        """``(N, N)`` similarities of the kept keys under the configured rule: the cosine
+        (``"paper"``) or the centred cosine at the current running mean (``"centred"``)."""
+        if self.similarity_rule == "paper":
+            return self.similarity_matrix()
+        return self._centred_matrix()
+
     def max_similarity(self, feature: np.ndarray) -> float:
         """Largest cosine similarity of ``feature`` to a kept feature (-inf when empty)."""
         if self._count == 0:
             return float("-inf")
         f = self._normalise(feature)
         return float(np.max(self._features[: self._count] @ f))
+
+    def counters(self) -> dict[str, int | None]:
+        """``offers``, ``rejected``, ``admitted``, ``evicted``, ``removed`` (see the class
+        docstring; ``None``: unknown, the buffer was saved before it was counted)."""
+        return {
+            "offers": self._offers,
+            "rejected": self._rejected,
+            "admitted": self._offered,
+            "evicted": self._evicted,
+            "removed": self._removed,
+        }
 
     # --- updates ------------------------------------------------------------------------------
     def offer(self, feature: np.ndarray, key: Hashable) -> tuple[bool, Hashable | None]:
@@ -196,6 +265,17 @@ class DiversitySelector:
         or when it was admitted and then chosen for eviction at once (``evicted_key`` is then
         the newcomer's own key). Otherwise ``evicted_key`` is the key removed to make room, or
         None.
+
+        The similarity of the test (and of the diversity eviction) is the rule's:
+
+        * ``"paper"``: ``sim(a, b) = a · b`` of the unit features.
+        * ``"centred"``: ``sim(a, b) = cos(a − μ, b − μ)``, with ``μ`` the mean of the unit
+          features of *every* offer so far, this newcomer's included (rejected ones too: the
+          stream's common component, which the ReLU-then-average-pooled features of one world
+          share). A centred vector shorter than 1e-9 counts as the mean itself: its similarity
+          to everything is 1. The kept features are stored raw and re-centred at each offer
+          (O(N·d)); the eviction's row sums are those of the centred cosine matrix, derived
+          from the kept raw Gram matrix (O(N²), no O(N²·d) recompute).
         """
         if key in self._keys:
             raise KeyError(f"key {key!r} is already in the selector")
@@ -205,14 +285,23 @@ class DiversitySelector:
             self._ensure_capacity(1, f.size)
         elif f.size != self._features.shape[1]:
             raise ValueError(f"feature has {f.size} dims, the selector {self._features.shape[1]}")
+        self._offers = _plus_one(self._offers)
+        if self._feature_sum.shape != f.shape:
+            self._feature_sum, self._feature_count = np.zeros_like(f), 0
+        self._feature_sum += f
+        self._feature_count += 1
         sims = self._features[:n] @ f
-        if n and self.use_diversity_test and float(np.max(sims)) >= self.threshold:
+        test = sims if self.similarity_rule == "paper" else self._centred_similarities(f)
+        self.last_max_similarity = float(np.max(test)) if n else math.nan
+        if n and self.use_diversity_test and float(np.max(test)) >= self.threshold:
+            self._rejected = _plus_one(self._rejected)
             return False, None
         self._offered += 1
         if self.policy == "reservoir" and self.max_size is not None and n >= self.max_size:
             # Reservoir sampling: the newcomer replaces a uniformly chosen slot with
             # probability max_size / offered, so the kept set stays a uniform sample.
             j = int(self._rng.integers(self._offered))
+            self._evicted = _plus_one(self._evicted)
             if j >= self.max_size:
                 return False, key
             evicted = self._keys[j]
@@ -230,10 +319,15 @@ class DiversitySelector:
         if self._count == 0:
             raise IndexError("nothing to evict")
         if self.policy == "diversity":
-            slot = int(np.argmax(self._row_sums[: self._count]))
+            if self.similarity_rule == "paper":
+                scores = self._row_sums[: self._count]
+            else:
+                centred = self._centred_matrix()
+                scores = centred.sum(1) - np.diag(centred)
+            slot = int(np.argmax(scores))
             # argmax returns the first maximum in slot order; make ties go to the oldest.
-            best = self._row_sums[slot]
-            ties = np.flatnonzero(self._row_sums[: self._count] == best)
+            best = scores[slot]
+            ties = np.flatnonzero(scores == best)
             if ties.size > 1:
                 slot = int(ties[np.argmin(np.asarray(self._arrival)[ties])])
         elif self.policy == "fifo":
@@ -242,11 +336,13 @@ class DiversitySelector:
             slot = int(self._rng.integers(self._count))
         key = self._keys[slot]
         self._remove_slot(slot)
+        self._evicted = _plus_one(self._evicted)
         return key
 
     def remove(self, key: Hashable) -> None:
         """Remove a key (e.g. a sample whose files are gone)."""
         self._remove_slot(self._keys.index(key))
+        self._removed = _plus_one(self._removed)
 
     # --- internals ----------------------------------------------------------------------------
     @staticmethod
@@ -256,6 +352,38 @@ class DiversitySelector:
         if not np.isfinite(norm) or norm == 0.0:
             raise ValueError("feature must be finite and non-zero")
         return f / norm
+
+    def _centred_similarities(self, f: np.ndarray) -> np.ndarray:
+        """``(N,)`` centred cosine of the unit feature ``f`` to each kept feature."""
+        mean = self._feature_sum / self._feature_count
+        kept = self._features[: self._count] - mean
+        centred = f - mean
+        norm = float(np.linalg.norm(centred))
+        norms = np.linalg.norm(kept, axis=1)
+        if norm < _CENTRED_EPS:
+            return np.ones(self._count)
+        degenerate = norms < _CENTRED_EPS
+        sims = (kept @ centred) / (np.where(degenerate, 1.0, norms) * norm)
+        sims[degenerate] = 1.0
+        return sims
+
+    def _centred_matrix(self) -> np.ndarray:
+        """``(N, N)`` centred cosine matrix of the kept features at the running mean, from the
+        kept raw Gram matrix: ``(a − μ)·(b − μ) = a·b − a·μ − b·μ + μ·μ``."""
+        n = self._count
+        if n == 0:
+            return np.zeros((0, 0))
+        mean = self._feature_sum / self._feature_count
+        along = self._features[:n] @ mean
+        gram = self._similarity[:n, :n] - along[:, None] - along[None, :] + float(mean @ mean)
+        norms = np.sqrt(np.clip(np.diag(gram), 0.0, None))
+        degenerate = norms < _CENTRED_EPS
+        safe = np.where(degenerate, 1.0, norms)
+        matrix = gram / np.outer(safe, safe)
+        matrix[degenerate, :] = 1.0
+        matrix[:, degenerate] = 1.0
+        np.fill_diagonal(matrix, 1.0)
+        return matrix
 
     def _ensure_capacity(self, needed: int, dims: int) -> None:
         cap = self._similarity.shape[0]
@@ -311,21 +439,33 @@ class DiversitySelector:
     # --- persistence --------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to continue exactly (arrays stay numpy arrays). The settings are
-        flat keys (``max_size``, ``threshold``, ``policy``, ``use_diversity_test``), the saved
-        format since version 1."""
+        flat keys (``max_size``, ``threshold``, ``policy``, ``use_diversity_test``,
+        ``similarity_rule``), the saved format since version 1; ``offered`` counts the
+        admitted newcomers. Keys added later (``similarity_rule``, the counters ``offers``,
+        ``rejected``, ``evicted``, ``removed``, the running mean's ``feature_sum`` and
+        ``feature_count``) may be absent from older states: :meth:`from_state_dict` reads a
+        missing rule as ``"paper"``, a missing counter as unknown (``None``) and a missing mean
+        as empty (it restarts)."""
         n = self._count
         return {
             "max_size": self.max_size,
             "threshold": self.threshold,
             "policy": self.policy,
             "use_diversity_test": self.use_diversity_test,
+            "similarity_rule": self.similarity_rule,
             "keys": list(self._keys),
             "arrival": list(self._arrival),
             "arrivals": self._arrivals,
             "offered": self._offered,
+            "offers": self._offers,
+            "rejected": self._rejected,
+            "evicted": self._evicted,
+            "removed": self._removed,
+            "feature_count": self._feature_count,
             "features": self._features[:n].copy(),
             "similarity": self._similarity[:n, :n].copy(),
             "row_sums": self._row_sums[:n].copy(),
+            "feature_sum": self._feature_sum.copy(),
             "rng": self._rng.bit_generator.state,
         }
 
@@ -337,6 +477,7 @@ class DiversitySelector:
                 threshold=state["threshold"],
                 policy=state["policy"],
                 use_diversity_test=state["use_diversity_test"],
+                similarity_rule=state.get("similarity_rule", "paper"),
             )
         )
         features = np.asarray(state["features"], dtype=np.float64)
@@ -352,9 +493,20 @@ class DiversitySelector:
         sel._arrival = [int(a) for a in state["arrival"]]
         sel._arrivals = int(state["arrivals"])
         sel._offered = int(state["offered"])
+        for name in ("offers", "rejected", "evicted", "removed"):
+            value = state.get(name)
+            setattr(sel, f"_{name}", None if value is None else int(value))
+        if state.get("feature_sum") is not None and int(state.get("feature_count", 0)) > 0:
+            sel._feature_sum = np.array(state["feature_sum"], dtype=np.float64)
+            sel._feature_count = int(state["feature_count"])
         sel._count = n
         sel._rng.bit_generator.state = state["rng"]
         return sel
+
+
+def _plus_one(counter: int | None) -> int | None:
+    """A counter that stays unknown (``None``) once unknown."""
+    return None if counter is None else counter + 1
 
 
 @dataclass(frozen=True)
@@ -465,6 +617,13 @@ class ReplayBuffer:
     def stored_bytes(self) -> int:
         return sum(self._sizes.values())
 
+    @property
+    def last_max_similarity(self) -> float:
+        """The rule's maximum similarity of the last offered triplet to the buffer, as the
+        threshold test saw it (NaN before the first offer and when the buffer was empty;
+        :attr:`DiversitySelector.last_max_similarity`)."""
+        return self.selector.last_max_similarity
+
     def offer(self, sample: ReplaySample) -> tuple[bool, list[str]]:
         """Offer a triplet. Returns ``(added, evicted_keys)``; a newcomer evicted at once is
         reported as not added (and not listed)."""
@@ -528,7 +687,7 @@ class ReplayBuffer:
     def _write_index(self) -> None:
         assert self.directory is not None
         state = self.selector.state_dict()
-        arrays = {k: state.pop(k) for k in ("features", "similarity", "row_sums")}
+        arrays = {k: state.pop(k) for k in ("features", "similarity", "row_sums", "feature_sum")}
         arrays["sample_features"] = (
             np.stack([np.asarray(self._samples[k].feature, dtype=np.float32) for k in self.keys()])
             if len(self)
@@ -599,6 +758,8 @@ class ReplayBuffer:
             state["features"] = arrays["features"]
             state["similarity"] = arrays["similarity"]
             state["row_sums"] = arrays["row_sums"]
+            if "feature_sum" in arrays:  # saved since the counters (older buffers lack it)
+                state["feature_sum"] = arrays["feature_sum"]
             sample_features = arrays["sample_features"]
         sel = DiversitySelector.from_state_dict(state)
         # The budget is stored next to the selector's settings (format version 1).
@@ -638,3 +799,151 @@ class ReplayBuffer:
             shutil.rmtree(directory)
         self.save(directory)
         return ReplayBuffer.load(directory)
+
+
+# --- reading a saved buffer (numpy and PIL only: the evaluation and the CLI use these) --------
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+def similarity_statistics(values: np.ndarray) -> dict[str, float] | None:
+    """``count``, ``min``, ``mean``, ``max`` and the :data:`QUANTILES` (``q05`` ... ``q95``,
+    numpy's linear interpolation) of the finite entries of ``values``; ``None`` when there is
+    none."""
+    finite = np.asarray(values, dtype=np.float64).reshape(-1)
+    finite = finite[np.isfinite(finite)]
+    if finite.size == 0:
+        return None
+    stats = {
+        "count": float(finite.size),
+        "min": float(finite.min()),
+        "mean": float(finite.mean()),
+        "max": float(finite.max()),
+    }
+    for q, value in zip(QUANTILES, np.quantile(finite, QUANTILES), strict=True):
+        stats[f"q{round(100 * q):02d}"] = float(value)
+    return stats
+
+
+def pairwise_values(matrix: np.ndarray) -> np.ndarray:
+    """The ``N (N − 1) / 2`` entries above the diagonal of a square ``(N, N)`` matrix."""
+    rows, cols = np.triu_indices(matrix.shape[0], k=1)
+    return np.asarray(matrix)[rows, cols]
+
+
+@dataclass(frozen=True)
+class BufferSummary:
+    """What :func:`summarise_buffer` says about a replay buffer.
+
+    Attributes:
+        directory: where it was read from (``None``: a buffer in memory).
+        config: its settings.
+        size: samples kept; ``stored_bytes``: their compressed images.
+        counters: ``offers``, ``rejected`` (by the threshold test), ``admitted``, ``evicted``,
+            ``removed`` (:meth:`DiversitySelector.counters`; ``None``: unknown, the buffer was
+            saved before these were counted).
+        by_sequence: kept samples per source sequence (the sample's ``meta["sequence"]``).
+        pairwise_cosine: :func:`similarity_statistics` of the cosine similarities of all pairs
+            of kept samples (``None`` with fewer than 2).
+        pairwise_rule: the same for the rule's similarity (the centred cosine for
+            ``"centred"``; equal to ``pairwise_cosine`` for ``"paper"``).
+        samples: per kept sample in slot order: ``key``, ``sequence``, ``frame`` and
+            ``nearest`` (its largest rule similarity to another kept sample; NaN alone).
+    """
+
+    directory: Path | None
+    config: ReplayConfig
+    size: int
+    stored_bytes: int
+    counters: dict[str, int | None]
+    by_sequence: dict[str, int]
+    pairwise_cosine: dict[str, float] | None
+    pairwise_rule: dict[str, float] | None
+    samples: list[dict[str, Any]]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (NaN written as ``None``)."""
+
+        def clean(value: Any) -> Any:
+            if isinstance(value, float) and not math.isfinite(value):
+                return None
+            if isinstance(value, dict):
+                return {k: clean(v) for k, v in value.items()}
+            if isinstance(value, list):
+                return [clean(v) for v in value]
+            return value
+
+        return clean(
+            {
+                "directory": None if self.directory is None else str(self.directory),
+                "config": self.config.to_dict(),
+                "size": self.size,
+                "stored_bytes": self.stored_bytes,
+                **self.counters,
+                "by_sequence": dict(self.by_sequence),
+                "pairwise_cosine": self.pairwise_cosine,
+                "pairwise_rule": self.pairwise_rule,
+                "samples": self.samples,
+            }
+        )
+
+
+def summarise_buffer(buffer: ReplayBuffer, directory: str | Path | None = None) -> BufferSummary:
+    """Size, counters, sources and similarity statistics of ``buffer`` (``directory``: where it
+    was read from, default its own)."""
+    selector = buffer.selector
+    cosine = selector.similarity_matrix()
+    rule = selector.rule_similarity_matrix()
+    samples = buffer.samples()
+    by_sequence: dict[str, int] = {}
+    rows = []
+    for i, sample in enumerate(samples):
+        sequence = str(sample.meta.get("sequence", "?"))
+        by_sequence[sequence] = by_sequence.get(sequence, 0) + 1
+        others = np.delete(rule[i], i)
+        rows.append(
+            {
+                "key": sample.key,
+                "sequence": sequence,
+                "frame": sample.meta.get("frame"),
+                "nearest": float(others.max()) if others.size else math.nan,
+            }
+        )
+    return BufferSummary(
+        directory=Path(directory) if directory is not None else buffer.directory,
+        config=buffer.config,
+        size=len(buffer),
+        stored_bytes=buffer.stored_bytes,
+        counters=selector.counters(),
+        by_sequence=by_sequence,
+        pairwise_cosine=similarity_statistics(pairwise_values(cosine)),
+        pairwise_rule=similarity_statistics(pairwise_values(rule)),
+        samples=rows,
+    )
+
+
+def buffer_directory(path: str | Path) -> Path:
+    """``path`` itself, or its ``buffer/`` where ``path`` is a folder holding a saved buffer
+    there (a sequence folder of a run) rather than one itself."""
+    path = Path(path)
+    if not (path / "index.json").is_file() and (path / "buffer" / "index.json").is_file():
+        return path / "buffer"
+    return path
+
+
+def read_buffer(path: str | Path) -> ReplayBuffer:
+    """The replay buffer saved at ``path`` (see :func:`buffer_directory`), read-only (not
+    attached). Raises :class:`ValueError` or :class:`FileNotFoundError` naming the path when
+    it holds no loadable buffer."""
+    path = buffer_directory(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such directory (expected a replay buffer folder)")
+    if not (path / "index.json").is_file():
+        raise FileNotFoundError(f"{path}: not a replay buffer (no index.json)")
+    try:
+        return ReplayBuffer.load(path, attach=False)
+    except (KeyError, TypeError, json.JSONDecodeError, OSError) as exc:
+        if isinstance(exc, FileNotFoundError) and str(path) in str(exc):
+            raise
+        raise ValueError(
+            f"{path}: unreadable replay buffer ({type(exc).__name__}: {exc})"
+        ) from None
