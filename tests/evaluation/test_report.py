@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import base64
 import json
 import re
+from io import BytesIO
 from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from covio.cli import main
 from covio.evaluation import (
@@ -177,3 +180,71 @@ def test_bad_recorded_lengths_name_the_file(short_run: Path, capsys) -> None:
     assert covio("evaluate", str(short_run)) == 1
     err = capsys.readouterr().err
     assert "run.json" in err and "lengths_m" in err
+
+
+# ---------------------------------------------------------------- the replay buffer (issue 13)
+@pytest.fixture(scope="module")
+def adapted_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real run: a tiny model adapting on six synthetic frames (its folder holds buffer/)."""
+    import torch
+
+    from covio.models.bundle import ModelConfig, Networks
+    from covio.models.checkpoint import save_checkpoint
+    from covio.online import OnlineConfig
+    from covio.replay import ReplayConfig
+    from covio.runs import AdaptRun
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    root = tmp_path_factory.mktemp("adapted")
+    ckpt = save_checkpoint(Networks(ModelConfig(height=64, width=64)), root / "ckpt")
+    config = OnlineConfig(update_cycles=1, replay=ReplayConfig(threshold=1.01))
+    try:
+        AdaptRun(root / "run", ckpt, ["synth:forest_road:frames=6"], config, lengths_m=(1.0,)).run(
+            progress=False
+        )
+    finally:
+        torch.set_num_threads(threads)
+    return root / "run"
+
+
+def test_report_shows_the_buffer_gallery_and_histograms(adapted_run: Path) -> None:
+    from covio.replay import read_buffer
+
+    folder = next(adapted_run.glob("00_*"))
+    buffer = read_buffer(folder / "buffer")
+    page = render_report(adapted_run).read_text()
+    assert "Replay buffer after this sequence" in page
+    gallery = re.search(r"<div class='buffer-gallery'[^>]*>(.*?)</div>", page)
+    assert gallery is not None
+    figures = re.findall(
+        r'<figure[^>]*><img alt="[^"]*" src="data:image/png;base64,([A-Za-z0-9+/=]+)">'
+        r"<figcaption>([^<]*)</figcaption></figure>",
+        gallery.group(1),
+    )
+    assert len(figures) == len(buffer) >= 2
+    # Each caption names the source sequence and frame; each image is the centre frame.
+    for (data, caption), sample in zip(figures, buffer.samples(), strict=True):
+        assert caption == f"{sample.meta['sequence']} / frame {sample.meta['frame']}"
+        assert sample.meta["sequence"] == folder.name.split("_", 1)[1]
+        image = np.asarray(Image.open(BytesIO(base64.b64decode(data))))
+        np.testing.assert_array_equal(image, sample.images[1])
+    assert 'alt="histograms of the pairwise similarities and the offered max similarity"' in page
+    assert f"{len(buffer)} of 100 samples kept" in page
+    assert not re.search(r"(src|href)=\"(?!data:)", page)
+
+
+def test_report_of_a_run_without_the_max_similarity_column(adapted_run: Path, tmp_path) -> None:
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(adapted_run, old)
+    folder = next(old.glob("00_*"))
+    log = read_log(folder / "log.csv")
+    del log["max_similarity"]
+    header = ",".join(log)
+    rows = [",".join(f"{v:.9g}" for v in row) for row in np.column_stack(list(log.values()))]
+    (folder / "log.csv").write_text(header + "\n" + "\n".join(rows) + "\n")
+    page = render_report(old).read_text()
+    assert "no max_similarity column" in page and "buffer-gallery" in page

@@ -21,6 +21,7 @@ SUBCOMMANDS = [
     "demo",
     "evaluate",
     "report",
+    "buffer",
     "checkpoint",
     "infer",
     "pretrain",

@@ -9,7 +9,11 @@ Reads the run directory layout of :mod:`covio.evaluation.rundir` (per sequence
 * a summary table: per sequence frames, path length, t_err (%), r_err (deg/100 m), segments,
   ATE and RPE; and the pooled KITTI mean over all sequences that have segments;
 * per sequence: the top view of estimate and ground truth, t_err/r_err by segment length, the
-  per-frame loss and buffer size from ``log.csv``, and the learner's own ``metrics.json``;
+  per-frame loss and buffer size from ``log.csv``, the learner's own ``metrics.json``, and,
+  where the folder holds the learner's ``buffer/``, the replay buffer: a gallery of the kept
+  triplets' centre frames (source sequence and frame), a histogram of their pairwise
+  similarities and one of each offered triplet's max similarity (``log.csv`` column
+  ``max_similarity``) against θ (:mod:`covio.evaluation.buffer`);
 * the transfer matrix (table and heat map) when ``transfer.json`` is present.
 
 Images are PNGs embedded as base64 data URIs; the page needs no other file and no network.
@@ -26,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from covio.evaluation.buffer import buffer_section
 from covio.evaluation.continual import TransferMatrix
 from covio.evaluation.errors import EvaluationError
 from covio.evaluation.formats import read_trajectory
@@ -187,8 +192,8 @@ def _sequence_section(sequence: RunSequence, metrics: TrajectoryMetrics | None) 
                 ],
             )
         )
-    if sequence.log is not None:
-        log = read_log(sequence.log)
+    log = read_log(sequence.log) if sequence.log is not None else None
+    if log is not None:
         if "loss" in log or "buffer_size" in log:
             figure = run_curves_figure(
                 log["frame"], log.get("loss"), log.get("buffer_size"), title="per-frame log"
@@ -198,6 +203,7 @@ def _sequence_section(sequence: RunSequence, metrics: TrajectoryMetrics | None) 
         recorded = read_json_object(sequence.metrics)
         parts.append("<h3>Recorded by the learner</h3>")
         parts.append(_table(["metric", "value"], _key_values(recorded)))
+    parts.append(buffer_section(sequence.directory, log))
     return "".join(parts)
 
 
