@@ -175,6 +175,8 @@ def test_export_onnx_cli_errors_are_one_line(
     err = capsys.readouterr().err
     assert err.startswith("covio export: error:") and err.count("\n") == 1, err
     assert "missing" in err
+    assert main(["export", "onnx", "shipped", str(tmp_path / "out"), "--opset", "7"]) == 1
+    assert "opset must be in 18.." in capsys.readouterr().err
 
 
 def test_export_onnx_cli_writes_a_folder_that_infer_reads(tmp_path: Path) -> None:

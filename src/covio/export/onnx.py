@@ -59,6 +59,7 @@ __all__ = [
 ]
 
 OPSET = 18
+MIN_OPSET = 18  # torch.onnx's exporter writes no older opset (it keeps 18 when asked for less)
 DEPTH_FILE = "depthnet.onnx"
 POSE_FILE = "posenet.onnx"
 SIDECAR_FILE = "covio_onnx.json"
@@ -156,6 +157,9 @@ def _add_metadata(path: Path, entries: Mapping[str, str]) -> None:
     import onnx
 
     model = onnx.load(str(path))
+    written = [o.version for o in model.opset_import if o.domain in ("", "ai.onnx")]
+    if written != [int(entries["opset"])]:
+        raise OnnxExportError(f"{path}: asked for opset {entries['opset']}, got {written}")
     del model.metadata_props[:]
     for key, value in entries.items():
         prop = model.metadata_props.add()
@@ -220,6 +224,13 @@ def export_onnx(
         raise OnnxExportError(
             "ONNX export needs onnxscript: pip install 'covio[robot]' (or onnxscript)"
         ) from None
+    import onnx
+
+    newest = onnx.defs.onnx_opset_version()
+    if not MIN_OPSET <= opset <= newest:
+        raise OnnxExportError(
+            f"opset must be in {MIN_OPSET}..{newest} (onnx {onnx.__version__}), got {opset}"
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     model = copy.deepcopy(nets).float().cpu().eval()
@@ -318,9 +329,12 @@ class OnnxNetworks:
             path = self.directory / name
             if not path.is_file():
                 raise OnnxExportError(f"{path}: missing")
-            sessions[name] = ort.InferenceSession(
-                str(path), options, providers=["CPUExecutionProvider"]
-            )
+            try:
+                sessions[name] = ort.InferenceSession(
+                    str(path), options, providers=["CPUExecutionProvider"]
+                )
+            except Exception as exc:  # onnxruntime's own types (Fail, InvalidGraph, ...)
+                raise OnnxExportError(f"{path}: ONNX Runtime cannot load it ({exc})") from None
         self.depth_session = sessions[DEPTH_FILE]
         self.pose_session = sessions[POSE_FILE]
 
