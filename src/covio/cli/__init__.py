@@ -30,7 +30,6 @@ SUBCOMMANDS = [
     "experiment",
     "data",
     "export",
-    "export",
 ]
 
 
