@@ -48,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _command_name(args: argparse.Namespace) -> str:
     """``covio data info``-style name of the command that ran, for error messages."""
     words = ["covio", str(args.command)]
-    for key in ("data_command", "checkpoint_command"):
+    for key in ("data_command", "checkpoint_command", "export_command", "buffer_command"):
         if getattr(args, key, None):
             words.append(str(getattr(args, key)))
     return " ".join(words)
