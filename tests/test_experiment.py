@@ -225,4 +225,6 @@ def test_builtin_specs_load_and_smoke_is_all_five() -> None:
     configs = {j.variant: j.online.replay for j in buffer.jobs()}
     assert configs["fifo N=25"].policy == "fifo" and configs["fifo N=25"].max_size == 25
     assert configs["diversity N=25 no test"].use_diversity_test is False
+    assert configs["centred N=25"].similarity_rule == "centred"
+    assert configs["diversity N=25"].similarity_rule == "paper"
     assert load_spec("batch-size", {"frames": 7}).sequences[0].endswith(":frames=7")

@@ -20,7 +20,7 @@ from covio.cli.options import (
 )
 from covio.evaluation.kitti import parse_lengths
 from covio.online import OnlineConfig
-from covio.replay import POLICIES, ReplayConfig
+from covio.replay import POLICIES, SIMILARITY_RULES, ReplayConfig
 
 if TYPE_CHECKING:
     from covio.runs import AdaptRun
@@ -61,6 +61,13 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--threshold", type=float, default=r.threshold, help="diversity θ (replay)")
     g.add_argument("--policy", choices=list(POLICIES), default=r.policy)
     g.add_argument("--no-diversity-test", action="store_true")
+    g.add_argument(
+        "--similarity-rule",
+        choices=list(SIMILARITY_RULES),
+        default=r.similarity_rule,
+        help="paper: cosine of the encoder features (default); centred: around the running "
+        "mean of all offered features (admits more on a narrow source domain)",
+    )
     g.add_argument(
         "--pose-from",
         choices=["last_cycle", "after_update"],
@@ -111,6 +118,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             threshold=args.threshold,
             policy=args.policy,
             use_diversity_test=not args.no_diversity_test,
+            similarity_rule=args.similarity_rule,
         ),
         pose_from=args.pose_from,
         straightforward=args.straightforward,

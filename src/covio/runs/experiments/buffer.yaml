@@ -1,5 +1,5 @@
 # The paper's Table 4 on the synthetic world: buffer size N x eviction policy, and the
-# diversity buffer without its admission test.
+# diversity buffer without its admission test; and the centred similarity rule.
 name: buffer
 description: N in 10, 25, 100 x policy, two synthetic target domains in sequence, 60 frames each
 table: continual
@@ -21,3 +21,6 @@ variants:
   - {name: reservoir N=25, learner: {replay: {max_size: 25, policy: reservoir}}}
   - {name: reservoir N=100, learner: {replay: {max_size: 100, policy: reservoir}}}
   - {name: diversity N=25 no test, learner: {replay: {max_size: 25, use_diversity_test: false}}}
+  # The alternative similarity (covio.replay: cosine around the running mean of the offers).
+  - {name: centred N=25, learner: {replay: {max_size: 25, similarity_rule: centred}}}
+  - {name: centred N=100, learner: {replay: {max_size: 100, similarity_rule: centred}}}
