@@ -105,7 +105,7 @@ def test_tables_are_the_numbers_of_the_jobs_files(tmp_path: Path, checkpoint: Pa
 def test_a_killed_experiment_resumes_and_two_jobs_at_once_give_the_same_tables(
     tmp_path: Path, checkpoint: Path
 ) -> None:
-    spec_path = _spec(tmp_path, checkpoint)
+    spec_path = _spec(tmp_path, checkpoint, seeds=[0, 1])  # two seeds keep it short
     reference = run_experiment(load_spec(spec_path), tmp_path / "reference")
     assert reference is not None
     out = tmp_path / "out"
@@ -120,7 +120,7 @@ def test_a_killed_experiment_resumes_and_two_jobs_at_once_give_the_same_tables(
     process.send_signal(signal.SIGKILL)
     process.wait()
     finished = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("jobs/*/done.json")}
-    assert "only-source__s0" in finished and len(finished) < 6
+    assert "only-source__s0" in finished and len(finished) < 4
     result = subprocess.run([*command, "--jobs", "2"], env=env, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert "only-source__s0: done before" in result.stdout
