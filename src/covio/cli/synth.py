@@ -7,6 +7,7 @@ import argparse
 from covio.cli.options import add_output_folder_option, add_progress_option
 from covio.errors import OptionError
 from covio.synth import SyntheticSequence, list_domains, load_domain
+from covio.synth.randomise import PRESETS, preset
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -28,6 +29,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--height", type=int, default=192, help="image height in pixels (default 192)")
     p.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument(
+        "--randomise",
+        nargs="?",
+        const="full",
+        default="none",
+        choices=sorted(PRESETS),
+        metavar="PRESET",
+        help="domain randomisation (covio.synth.randomise): none (default), photometric "
+        "(exposure, gamma, white balance, noise, blur, vignetting, grey in half the frames; per "
+        "frame) or full (photometric + camera height, pitch and field of view drawn from the "
+        "seed); without a value: full",
+    )
     p.add_argument("--sequence-id", default="00", help="KITTI sequence id to write (default 00)")
     add_output_folder_option(p, required=False, help="dataset root to write into")
     add_progress_option(p)
@@ -42,12 +55,20 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.out is None:
         raise OptionError("--out is required (or use --list)")
-    seq = SyntheticSequence(args.domain, args.frames, args.height, args.width, args.seed)
+    randomisation = preset(args.randomise)
+    seq = SyntheticSequence(
+        args.domain,
+        args.frames,
+        args.height,
+        args.width,
+        args.seed,
+        randomisation=randomisation if randomisation.enabled else None,
+    )
     from covio.synth.export import write_synthetic
 
     seq_dir = write_synthetic(seq, args.out, args.sequence_id, progress=not args.no_progress)
     print(
         f"wrote {len(seq)} frames of {seq.domain} ({args.width}x{args.height}, "
-        f"seed {args.seed}) to {seq_dir}"
+        f"seed {args.seed}, randomisation {args.randomise}) to {seq_dir}"
     )
     return 0

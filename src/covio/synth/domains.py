@@ -43,6 +43,7 @@ class MaterialConfig(_Strict):
 class CameraConfig(_Strict):
     height_m: float = Field(1.65, gt=0.2, lt=5)
     hfov_deg: float = Field(82.0, gt=20, lt=150)
+    pitch_deg: float = Field(0.0, ge=-20, le=20, description="static pitch (positive: up)")
     rate_hz: float = Field(10.0, gt=0)
 
 

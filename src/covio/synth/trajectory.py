@@ -149,6 +149,7 @@ class Drive:
     roll_freq_hz: float
     camera_height_m: float
     duration_s: float
+    camera_pitch_rad: float = 0.0  # static pitch (positive: looking up), added to the wobble
 
     # --- continuous quantities -------------------------------------------------------------
     def speed(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -161,7 +162,7 @@ class Drive:
 
     def _wobble(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
         wp, wr = 2 * np.pi * self.pitch_freq_hz, 2 * np.pi * self.roll_freq_hz
-        pitch = self.pitch_amplitude_rad * np.sin(wp * t)
+        pitch = self.camera_pitch_rad + self.pitch_amplitude_rad * np.sin(wp * t)
         roll = self.roll_amplitude_rad * np.sin(wr * t)
         return (
             pitch,
@@ -262,4 +263,5 @@ def make_drive(config: DomainConfig, duration_s: float, rng: np.random.Generator
         roll_freq_hz=float(rng.uniform(0.3, 0.7)),
         camera_height_m=config.camera.height_m,
         duration_s=float(duration_s),
+        camera_pitch_rad=float(np.deg2rad(config.camera.pitch_deg)),
     )

@@ -10,6 +10,7 @@ import numpy as np
 from covio.data.frame import Frame, FrameList, Sequence
 from covio.data.imu import ImuStream, split_imu_by_frames
 from covio.synth.domains import DomainConfig, load_domain
+from covio.synth.randomise import DomainRandomisation, randomise_camera, randomise_image
 from covio.synth.render import render_view
 from covio.synth.scene import build_scene
 from covio.synth.trajectory import make_drive
@@ -35,6 +36,10 @@ class SyntheticSequence(Sequence):
         seed: the drive, scene, sensor noise and every pixel follow from it: the same seed gives
             the same bytes.
         cache_size: rendered frames kept in memory (triplets reuse frames).
+        randomisation: domain randomisation (:mod:`covio.synth.randomise`): its ``camera``
+            replaces the domain's camera height, pitch and field of view with values drawn from
+            ``seed`` (``self.config`` is the drawn domain); its ``image`` randomises each
+            rendered frame (generator ``[seed, 5, index]``). ``None``: neither.
 
     Frames carry the image, intrinsics, IMU samples since the previous frame (speed,
     angular velocity, specific force; noisy as configured), the ground-truth pose and depth.
@@ -49,12 +54,16 @@ class SyntheticSequence(Sequence):
         seed: int = 0,
         *,
         cache_size: int = 16,
+        randomisation: DomainRandomisation | None = None,
     ) -> None:
         if frames < 1:
             raise ValueError(f"frames must be >= 1, got {frames}")
         if height < 8 or width < 8:
             raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
         self.config = domain if isinstance(domain, DomainConfig) else load_domain(domain)
+        self.randomisation = randomisation
+        if randomisation is not None and randomisation.camera is not None:
+            self.config = randomise_camera(self.config, randomisation.camera, int(seed))
         self.frames = int(frames)
         self.height, self.width, self.seed = int(height), int(width), int(seed)
         rate = self.config.camera.rate_hz
@@ -93,6 +102,11 @@ class SyntheticSequence(Sequence):
             self.width,
             np.random.default_rng([self.seed, 3, index]),
         )
+        photometric = None if self.randomisation is None else self.randomisation.image
+        if photometric is not None and photometric.enabled:
+            image = randomise_image(
+                image, photometric, np.random.default_rng([self.seed, 5, index])
+            )
         frame = Frame(
             image=image,
             timestamp_s=float(self._times[index]),
@@ -112,8 +126,9 @@ class SyntheticSequence(Sequence):
         return FrameList(list(self), name=self.name, domain=self.domain)
 
     def metadata(self) -> dict[str, object]:
-        """What reproduces this sequence (written to ``covio.yaml`` by ``covio synth``)."""
-        return {
+        """What reproduces this sequence (written to ``covio.yaml`` by ``covio synth``; with
+        randomisation, ``config`` holds the drawn camera and ``randomisation`` the settings)."""
+        data: dict[str, object] = {
             "generator": "covio.synth",
             "seed": self.seed,
             "frames": self.frames,
@@ -121,3 +136,6 @@ class SyntheticSequence(Sequence):
             "width": self.width,
             "config": self.config.model_dump(mode="json"),
         }
+        if self.randomisation is not None and self.randomisation.enabled:
+            data["randomisation"] = self.randomisation.to_dict()
+        return data

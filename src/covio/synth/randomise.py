@@ -1,0 +1,366 @@
+"""Domain randomisation: photometric effects per image, camera geometry per sequence.
+
+Synthetic-to-real robustness of pretraining: the networks see the synthetic world through many
+cameras, so that a real one (KITTI's grey ``image_0``, EuRoC's grey global-shutter camera) is one
+more of them. Every effect has its own switch; everything follows from a seed.
+
+Image effects (:class:`Randomisation`, :func:`randomise_image`)
+--------------------------------------------------------------
+An ``(H, W, 3)`` uint8 image ``I`` becomes ``x = I / 255`` (float32) and goes through, in order
+(each step only where switched on; parameters drawn by :func:`draw_image_params`):
+
+1. white balance: ``x_c ← g_c · x_c`` with per-channel gains ``g_c ~ U(white_balance_range)``,
+   independent for R, G, B;
+2. exposure: ``x ← e · x`` with ``e = exp(U(log lo, log hi))`` of ``exposure_range``
+   (log-uniform: a gain and its inverse are equally likely), then ``x ← clip(x, 0, 1)``;
+3. gamma: ``x ← x ** γ``, ``γ ~ U(gamma_range)`` (0 and 1 stay fixed);
+4. vignetting: ``x ← x · (1 − v · r²)``, ``v ~ U(vignetting_range)``, ``r`` the distance of a
+   pixel centre from the image centre divided by the centre-to-corner-pixel distance (``r = 1``
+   at the four corner pixels: they are darkened by the factor ``1 − v``, the centre not at all);
+5. blur: a separable Gaussian of standard deviation ``σ ~ U(blur_sigma_range)`` pixels, taps
+   ``exp(−k² / 2σ²)`` for ``|k| ≤ ceil(3σ)``, normalised to sum 1, edges mirrored (a flat image
+   stays flat; the mean is kept up to edge effects); ``σ < 0.1`` is no blur;
+6. quantisation: ``I' = clip(round(255 · x), 0, 255)`` as uint8;
+7. greyscale, with probability ``greyscale_probability``: ITU-R 601-2 luma exactly as Pillow's
+   ``Image.convert("L")`` computes it, ``L = (19595 R + 38470 G + 7471 B + 32768) >> 16``,
+   replicated to three channels — the way every reader here turns a grey file (KITTI
+   ``image_0``, EuRoC) into RGB (:func:`covio.data._common.load_rgb`: ``convert("RGB")``
+   replicates), so a grey training image reaches the networks as a grey real one does;
+8. sensor noise: ``I'' = clip(round(I' + n), 0, 255)``, ``n ~ N(0, s² + k · I')`` per pixel —
+   read noise of standard deviation ``s ~ U(noise_std_range)`` (8-bit levels) plus a shot-noise
+   term whose variance grows with the signal, gain ``k ~ U(shot_noise_range)`` (levels per
+   level). A grey image gets one noise plane, replicated (it stays grey).
+
+All parameters are drawn, in a fixed order, whether their effect is on or not: switching one
+effect off leaves the others' values unchanged for the same seed. With every switch off
+:func:`randomise_image` returns a copy of its input.
+
+Camera effects (:class:`CameraRandomisation`, :func:`randomise_camera`)
+-----------------------------------------------------------------------
+Per sequence, from the sequence seed (``numpy.random.default_rng([seed, 4])``, a stream the
+world uses for nothing else): camera height above the road ``~ U(height_m_range)``, static
+pitch ``~ U(pitch_deg_range)`` (positive: looking up; added to the drive's pitch wobble, IMU
+included) and horizontal field of view ``~ U(hfov_deg_range)`` (the intrinsics follow it:
+:func:`covio.synth.synthetic_intrinsics`). It returns the domain with its ``camera`` replaced,
+so ``covio.yaml`` records the drawn camera.
+
+Presets (:func:`preset`): ``none`` (nothing), ``photometric`` (all image effects, greyscale in
+half of the images), ``full`` (``photometric`` and the camera).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from covio.synth.domains import CameraConfig, DomainConfig
+
+__all__ = [
+    "PRESETS",
+    "CameraRandomisation",
+    "DomainRandomisation",
+    "ImageParams",
+    "Randomisation",
+    "apply_image_params",
+    "draw_image_params",
+    "greyscale",
+    "preset",
+    "randomise_camera",
+    "randomise_image",
+]
+
+Range = tuple[float, float]
+
+
+def _check_range(name: str, value: Range, low: float | None = None) -> None:
+    lo, hi = value
+    if not lo <= hi:
+        raise ValueError(f"{name}: expected (low, high) with low <= high, got {value}")
+    if low is not None and lo < low:
+        raise ValueError(f"{name}: values must be >= {low}, got {value}")
+
+
+@dataclass(frozen=True)
+class Randomisation:
+    """Per-image photometric randomisation (see the module docstring for the formulas).
+
+    Attributes:
+        exposure, exposure_range: multiplicative gain, drawn log-uniformly.
+        gamma, gamma_range: exponent on ``[0, 1]`` intensities.
+        white_balance, white_balance_range: per-channel gains, each drawn uniformly.
+        noise, noise_std_range, shot_noise_range: read-noise standard deviation (8-bit levels)
+            and shot-noise gain (variance per level of signal).
+        blur, blur_sigma_range: Gaussian standard deviation, pixels.
+        vignetting, vignetting_range: darkening at the corner pixels (0: none, 1: black).
+        greyscale_probability: chance that an image becomes grey (luma in three channels).
+    """
+
+    exposure: bool = False
+    exposure_range: Range = (0.6, 1.6)
+    gamma: bool = False
+    gamma_range: Range = (0.75, 1.35)
+    white_balance: bool = False
+    white_balance_range: Range = (0.85, 1.15)
+    noise: bool = False
+    noise_std_range: Range = (0.5, 3.0)
+    shot_noise_range: Range = (0.0, 0.3)
+    blur: bool = False
+    blur_sigma_range: Range = (0.0, 1.0)
+    vignetting: bool = False
+    vignetting_range: Range = (0.0, 0.35)
+    greyscale_probability: float = 0.0
+
+    def __post_init__(self) -> None:
+        _check_range("exposure_range", self.exposure_range, 1e-6)
+        _check_range("gamma_range", self.gamma_range, 1e-6)
+        _check_range("white_balance_range", self.white_balance_range, 0.0)
+        _check_range("noise_std_range", self.noise_std_range, 0.0)
+        _check_range("shot_noise_range", self.shot_noise_range, 0.0)
+        _check_range("blur_sigma_range", self.blur_sigma_range, 0.0)
+        _check_range("vignetting_range", self.vignetting_range, 0.0)
+        if self.vignetting_range[1] > 1:
+            raise ValueError(f"vignetting_range: values must be <= 1, got {self.vignetting_range}")
+        if not 0.0 <= self.greyscale_probability <= 1.0:
+            raise ValueError(
+                f"greyscale_probability: expected 0..1, got {self.greyscale_probability}"
+            )
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any effect is on."""
+        return (
+            self.exposure
+            or self.gamma
+            or self.white_balance
+            or self.noise
+            or self.blur
+            or self.vignetting
+            or self.greyscale_probability > 0
+        )
+
+
+@dataclass(frozen=True)
+class ImageParams:
+    """The drawn values of one image's effects (neutral where an effect is off): ``exposure``
+    gain, ``gamma``, ``gains`` (R, G, B), ``vignetting``, ``blur_sigma`` (px), ``grey``,
+    ``noise_std`` (levels) and ``shot_gain`` (levels per level)."""
+
+    exposure: float = 1.0
+    gamma: float = 1.0
+    gains: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    vignetting: float = 0.0
+    blur_sigma: float = 0.0
+    grey: bool = False
+    noise_std: float = 0.0
+    shot_gain: float = 0.0
+
+    @property
+    def photometric(self) -> bool:
+        """Whether steps 1–5 (the float part) change anything."""
+        return (
+            self.exposure != 1.0
+            or self.gamma != 1.0
+            or self.gains != (1.0, 1.0, 1.0)
+            or self.vignetting > 0
+            or self.blur_sigma >= 0.1
+        )
+
+
+def draw_image_params(config: Randomisation, rng: np.random.Generator) -> ImageParams:
+    """Draw one image's parameters: always the same 10 numbers in the same order (exposure,
+    gamma, three gains, vignetting, blur, greyscale coin, read noise, shot gain)."""
+    lo, hi = np.log(config.exposure_range[0]), np.log(config.exposure_range[1])
+    u = rng.random(10)
+    exposure = float(np.exp(lo + (hi - lo) * u[0]))
+
+    def uniform(r: Range, x: float) -> float:
+        return float(r[0] + (r[1] - r[0]) * x)
+
+    gamma = uniform(config.gamma_range, u[1])
+    gains = tuple(uniform(config.white_balance_range, x) for x in u[2:5])
+    vignetting = uniform(config.vignetting_range, u[5])
+    blur = uniform(config.blur_sigma_range, u[6])
+    grey = bool(u[7] < config.greyscale_probability)
+    noise_std = uniform(config.noise_std_range, u[8])
+    shot = uniform(config.shot_noise_range, u[9])
+    return ImageParams(
+        exposure=exposure if config.exposure else 1.0,
+        gamma=gamma if config.gamma else 1.0,
+        gains=gains if config.white_balance else (1.0, 1.0, 1.0),  # type: ignore[arg-type]
+        vignetting=vignetting if config.vignetting else 0.0,
+        blur_sigma=blur if config.blur else 0.0,
+        grey=grey,
+        noise_std=noise_std if config.noise else 0.0,
+        shot_gain=shot if config.noise else 0.0,
+    )
+
+
+def greyscale(image: np.ndarray) -> np.ndarray:
+    """``(H, W, 3)`` uint8 RGB → ``(H, W, 3)`` uint8 with the ITU-R 601-2 luma (Pillow's
+    ``convert("L")`` integer rule, bit-exact) in all three channels."""
+    rgb = image.astype(np.uint32)
+    luma = (rgb[..., 0] * 19595 + rgb[..., 1] * 38470 + rgb[..., 2] * 7471 + 32768) >> 16
+    return np.repeat(luma.astype(np.uint8)[..., None], 3, axis=2)
+
+
+def _vignette(height: int, width: int, strength: float) -> np.ndarray:
+    cy, cx = (height - 1) / 2.0, (width - 1) / 2.0
+    y = np.arange(height, dtype=np.float32) - cy
+    x = np.arange(width, dtype=np.float32) - cx
+    r2 = (y[:, None] ** 2 + x[None, :] ** 2) / max(cy * cy + cx * cx, 1e-12)
+    return (1.0 - strength * r2).astype(np.float32)
+
+
+def _blur(x: np.ndarray, sigma: float) -> np.ndarray:
+    radius = int(np.ceil(3.0 * sigma))
+    k = np.arange(-radius, radius + 1, dtype=np.float32)
+    taps = np.exp(-(k * k) / (2.0 * sigma * sigma))
+    taps /= taps.sum()
+    h, w = x.shape[:2]
+    padded = np.pad(x, ((radius, radius), (0, 0), (0, 0)), mode="symmetric")
+    rows = taps[0] * padded[0:h]
+    for i in range(1, taps.size):
+        rows += taps[i] * padded[i : i + h]
+    padded = np.pad(rows, ((0, 0), (radius, radius), (0, 0)), mode="symmetric")
+    out = taps[0] * padded[:, 0:w]
+    for i in range(1, taps.size):
+        out += taps[i] * padded[:, i : i + w]
+    return out
+
+
+def apply_image_params(
+    image: np.ndarray, params: ImageParams, noise_rng: np.random.Generator | None = None
+) -> np.ndarray:
+    """Apply drawn parameters to ``image`` (``(H, W, 3)`` uint8) → a new ``(H, W, 3)`` uint8.
+
+    ``noise_rng`` draws the sensor noise (required when ``params`` has noise)."""
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"image: expected (H, W, 3) uint8, got {image.shape} {image.dtype}")
+    out = image
+    if params.photometric:
+        # Steps 1-3 are a function of each channel's 8-bit value: one 256-entry table each.
+        lut = np.arange(256, dtype=np.float32)[None, :] * np.float32(1.0 / 255.0)
+        lut = lut * np.asarray(params.gains, dtype=np.float32)[:, None]
+        lut = np.clip(lut * np.float32(params.exposure), 0.0, 1.0)
+        if params.gamma != 1.0:
+            lut = np.power(lut, np.float32(params.gamma))
+        x = np.empty(image.shape, dtype=np.float32)
+        for c in range(3):
+            x[..., c] = lut[c][image[..., c]]
+        if params.vignetting > 0:
+            x *= _vignette(x.shape[0], x.shape[1], params.vignetting)[..., None]
+        if params.blur_sigma >= 0.1:
+            x = _blur(x, params.blur_sigma)
+        out = np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
+    if params.grey:
+        out = greyscale(out)
+    if params.noise_std > 0 or params.shot_gain > 0:
+        if noise_rng is None:
+            raise ValueError("noise_rng: required for sensor noise")
+        signal = out[..., :1] if params.grey else out
+        level = signal.astype(np.float32)
+        std = np.sqrt(np.float32(params.noise_std**2) + np.float32(params.shot_gain) * level)
+        noise = noise_rng.standard_normal(level.shape, dtype=np.float32) * std
+        noisy = np.clip(np.rint(level + noise), 0, 255).astype(np.uint8)
+        out = np.repeat(noisy, 3, axis=2) if params.grey else noisy
+    return out.copy() if out is image else out
+
+
+def randomise_image(
+    image: np.ndarray, config: Randomisation, rng: np.random.Generator
+) -> np.ndarray:
+    """Randomise one ``(H, W, 3)`` uint8 image: draw its parameters from ``rng``
+    (:func:`draw_image_params`), then its noise from ``rng`` too. The same generator state
+    gives the same bytes."""
+    return apply_image_params(image, draw_image_params(config, rng), rng)
+
+
+@dataclass(frozen=True)
+class CameraRandomisation:
+    """Per-sequence camera randomisation (see the module docstring).
+
+    Attributes:
+        height, height_m_range: camera height above the road, metres.
+        pitch, pitch_deg_range: static pitch, degrees (positive: looking up).
+        fov, hfov_deg_range: horizontal field of view, degrees.
+    """
+
+    height: bool = True
+    height_m_range: Range = (1.4, 2.0)
+    pitch: bool = True
+    pitch_deg_range: Range = (-2.5, 2.5)
+    fov: bool = True
+    hfov_deg_range: Range = (65.0, 95.0)
+
+    def __post_init__(self) -> None:
+        _check_range("height_m_range", self.height_m_range, 0.21)
+        _check_range("pitch_deg_range", self.pitch_deg_range, -20.0)
+        _check_range("hfov_deg_range", self.hfov_deg_range, 20.1)
+        if self.pitch_deg_range[1] > 20 or self.hfov_deg_range[1] >= 150:
+            raise ValueError("pitch_deg_range must lie in [-20, 20], hfov_deg_range in (20, 150)")
+
+
+def randomise_camera(domain: DomainConfig, config: CameraRandomisation, seed: int) -> DomainConfig:
+    """``domain`` with its camera's height, pitch and field of view drawn from ``seed``
+    (three uniforms from ``default_rng([seed, 4])``, always drawn; only the switched-on ones
+    replace the domain's values)."""
+    u = np.random.default_rng([int(seed), 4]).random(3)
+
+    def uniform(r: Range, x: float) -> float:
+        return float(r[0] + (r[1] - r[0]) * x)
+
+    camera = domain.camera.model_dump()
+    if config.height:
+        camera["height_m"] = uniform(config.height_m_range, u[0])
+    if config.pitch:
+        camera["pitch_deg"] = uniform(config.pitch_deg_range, u[1])
+    if config.fov:
+        camera["hfov_deg"] = uniform(config.hfov_deg_range, u[2])
+    return domain.model_copy(update={"camera": CameraConfig.model_validate(camera)})
+
+
+@dataclass(frozen=True)
+class DomainRandomisation:
+    """What to randomise: ``image`` per frame, ``camera`` per sequence (``None``: nothing)."""
+
+    image: Randomisation | None = None
+    camera: CameraRandomisation | None = None
+    name: str = field(default="custom", compare=False)
+
+    @property
+    def enabled(self) -> bool:
+        return self.camera is not None or (self.image is not None and self.image.enabled)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (for ``covio.yaml`` and run configs)."""
+        return {
+            "name": self.name,
+            "image": None if self.image is None else asdict(self.image),
+            "camera": None if self.camera is None else asdict(self.camera),
+        }
+
+
+_PHOTOMETRIC = Randomisation(
+    exposure=True,
+    gamma=True,
+    white_balance=True,
+    noise=True,
+    blur=True,
+    vignetting=True,
+    greyscale_probability=0.5,
+)
+
+PRESETS: dict[str, DomainRandomisation] = {
+    "none": DomainRandomisation(name="none"),
+    "photometric": DomainRandomisation(image=_PHOTOMETRIC, name="photometric"),
+    "full": DomainRandomisation(image=_PHOTOMETRIC, camera=CameraRandomisation(), name="full"),
+}
+
+
+def preset(name: str) -> DomainRandomisation:
+    """A named preset: ``none``, ``photometric`` or ``full`` (see the module docstring)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown randomisation preset {name!r}; choose from {', '.join(PRESETS)}")
+    return PRESETS[name]
