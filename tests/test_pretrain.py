@@ -199,3 +199,39 @@ def test_triplet_dataset_skips_undecodable_frames_when_asked(tmp_path) -> None:
     for ours, theirs in zip(dataset.triplets, expected.triplets, strict=True):
         assert ours.distances_m == theirs.distances_m
         assert [f.timestamp_s for f in ours.frames] == [f.timestamp_s for f in theirs.frames]
+
+
+def test_randomisation_off_is_bit_identical_and_on_trains(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    default = _weights(pretrain(TINY, tmp_path / "a", progress=False))
+    none = dataclasses.replace(TINY, randomisation="none")
+    assert all(
+        torch.equal(default[k], v)
+        for k, v in pretrain(none, tmp_path / "b", progress=False).state_dict().items()
+    )
+    full = dataclasses.replace(TINY, randomisation="full")
+    trained = pretrain(full, tmp_path / "c", progress=False).state_dict()
+    assert any(not torch.equal(default[k], v) for k, v in trained.items())
+    assert all(torch.isfinite(v).all() for v in trained.values() if v.is_floating_point())
+    with pytest.raises(ValueError, match="unknown randomisation preset"):
+        PretrainConfig(randomisation="strong")
+
+
+def test_randomisation_draws_once_per_triplet_noise_per_frame() -> None:
+    from covio.batch import TripletBatch
+    from covio.pretrain import _randomise
+
+    images = torch.rand(8, 3, 3, 16, 24).mul(255).round().div(255)
+    batch = TripletBatch(images, torch.eye(3).repeat(8, 1, 1), torch.ones(8, 2))
+    generator = torch.Generator().manual_seed(0)
+    state = generator.get_state()
+    off = dataclasses.replace(TINY, randomisation=None)
+    assert _randomise(batch, off, generator) is batch
+    assert torch.equal(generator.get_state(), state)  # the run's draws are untouched when off
+    config = dataclasses.replace(TINY, randomisation="photometric")
+    out = _randomise(batch, config, generator).images
+    again = _randomise(batch, config, torch.Generator().manual_seed(0)).images
+    assert torch.equal(out, again) and out.shape == images.shape
+    grey = (out[:, :, 0] == out[:, :, 1]).flatten(2).all(-1)  # (B, 3): per frame
+    assert torch.equal(grey, grey[:, :1].expand_as(grey))  # one coin per triplet
+    assert not torch.equal(out[:, 0], out[:, 1])

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import torch.distributed as dist
 from torch import Tensor, nn
@@ -95,6 +96,16 @@ class PretrainConfig:
         compile_loss: the loss's SSIM kernels through ``torch.compile``
             (:func:`covio.losses.self_supervised_loss`).
         loss: the loss's weights and settings.
+        randomisation: domain randomisation preset (:mod:`covio.synth.randomise`: ``none``,
+            ``photometric``, ``full``; ``None`` = ``none``, today's training bit for bit). Its
+            image part is applied to the source images of every training triplet before
+            everything else (so the loss compares, and the networks see, randomised images;
+            colour jitter and flips come on top): one draw of exposure, gamma, white balance,
+            blur, vignetting and greyscale per triplet — the three frames come from one
+            camera — and sensor noise drawn per frame. Its camera part (``full``) draws the
+            camera height, pitch and field of view of each synthetic source sequence from its
+            seed (:func:`synthetic_sequences`). The draws come from the run's seeded generator:
+            deterministic, and resumed runs continue them.
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -123,9 +134,14 @@ class PretrainConfig:
     channels_last: bool = True
     compile_loss: bool = False
     loss: LossConfig = field(default_factory=LossConfig)
+    randomisation: str | None = None
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
+        if self.randomisation is not None:
+            from covio.synth.randomise import preset
+
+            preset(self.randomisation)  # an unknown name fails here, not mid-run
 
     def model_config(self) -> ModelConfig:
         """The architecture of the networks this run trains (and saves in its checkpoints)."""
@@ -222,9 +238,20 @@ class TripletDataset:
 def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:
     """The synthetic source sequences named by ``config`` (rendered at network resolution)."""
     from covio.synth import SyntheticSequence
+    from covio.synth.randomise import DomainRandomisation, preset
 
+    camera = preset(config.randomisation).camera if config.randomisation else None
+    # Only the camera here: the image part is drawn per training triplet (see _randomise).
+    randomisation = None if camera is None else DomainRandomisation(camera=camera)
     return [
-        SyntheticSequence(d, frames=config.frames, height=config.height, width=config.width, seed=s)
+        SyntheticSequence(
+            d,
+            frames=config.frames,
+            height=config.height,
+            width=config.width,
+            seed=s,
+            randomisation=randomisation,
+        )
         for d in config.domains
         for s in config.seeds
     ]
@@ -256,9 +283,33 @@ class TripletForward(nn.Module):
         )
 
 
+def _randomise(
+    batch: TripletBatch, config: PretrainConfig, generator: torch.Generator
+) -> TripletBatch:
+    """The preset's image randomisation on ``batch.images``: per triplet one draw of the
+    parameters (one camera), the noise per frame. Untouched (and ``generator`` too) when off."""
+    from covio.synth.randomise import apply_image_params, draw_image_params, preset
+
+    image_config = preset(config.randomisation).image if config.randomisation else None
+    if image_config is None or not image_config.enabled:
+        return batch
+    seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+    rng = np.random.default_rng(seed)
+    as_bytes = (batch.images.detach().cpu() * 255.0).round().clamp(0, 255).to(torch.uint8)
+    array = as_bytes.permute(0, 1, 3, 4, 2).numpy()  # (B, 3, H, W, 3)
+    out = np.empty_like(array)
+    for b in range(array.shape[0]):
+        params = draw_image_params(image_config, rng)
+        for k in range(3):
+            out[b, k] = apply_image_params(array[b, k], params, rng)
+    images = torch.from_numpy(out).permute(0, 1, 4, 2, 3).to(batch.images.dtype) / 255.0
+    return dataclasses.replace(batch, images=images.to(batch.images.device).contiguous())
+
+
 def _augment(
     batch: TripletBatch, config: PretrainConfig, generator: torch.Generator
 ) -> TripletBatch:
+    batch = _randomise(batch, config, generator)
     if config.flip_probability > 0:
         flips = torch.rand(batch.batch_size, generator=generator) < config.flip_probability
         if flips.any():

@@ -111,6 +111,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="fuse the loss's SSIM kernels with torch.compile (faster; compiles a few seconds)",
     )
     parser.add_argument(
+        "--randomise",
+        default="none",
+        choices=["none", "photometric", "full"],
+        metavar="PRESET",
+        help="domain randomisation of the training triplets: none (default), photometric "
+        "(exposure, gamma, white balance, blur, vignetting, greyscale per triplet, noise per "
+        "frame) or full (photometric + camera height, pitch, field of view per synthetic "
+        "sequence); see covio.synth.randomise",
+    )
+    parser.add_argument(
         "--source",
         type=str,
         action="append",
@@ -157,6 +167,7 @@ def run(args: argparse.Namespace) -> int:
         precision=args.precision,
         compile_loss=args.compile_loss,
         loss=LossConfig(),
+        randomisation=None if args.randomise == "none" else args.randomise,
     )
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
