@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 import pytest
@@ -35,7 +36,7 @@ def _image(seed: int = 0) -> np.ndarray:
     return np.clip(np.round(image), 0, 255).astype(np.uint8)
 
 
-def _only(**fields: object) -> Randomisation:
+def _only(**fields: Any) -> Randomisation:
     return dataclasses.replace(OFF, **fields)
 
 
@@ -68,7 +69,7 @@ def test_each_switch_changes_only_its_effect(switch: str) -> None:
     off = (
         dataclasses.replace(full, greyscale_probability=0.0)
         if switch == "greyscale"
-        else dataclasses.replace(full, **{switch: False})
+        else dataclasses.replace(full, **{switch: False})  # type: ignore[arg-type]
     )
     a, b = (
         draw_image_params(full, np.random.default_rng(5)),
@@ -244,3 +245,22 @@ def test_static_pitch_tilts_the_optical_axis() -> None:
     flat = SyntheticSequence(level, frames=3, height=16, width=48, seed=0).poses[0]
     assert flat[1, 2] == pytest.approx(0.0, abs=1e-12)
     assert up[1, 2] == pytest.approx(-np.sin(np.deg2rad(5.0)), abs=1e-9)  # y is down
+
+
+def test_cli_synth_randomise_writes_randomised_frames(tmp_path) -> None:
+    import argparse
+
+    from covio.cli import synth as synth_cli
+    from covio.data import KittiSequence
+
+    parser = argparse.ArgumentParser()
+    synth_cli.register(parser.add_subparsers(dest="command"))
+    argv = ["synth", "--frames", "4", "--height", "32", "--width", "96", "--seed", "1"]
+    argv += ["--out", str(tmp_path), "--no-progress", "--randomise", "full"]
+    args = parser.parse_args(argv)
+    assert args.func(args) == 0
+    direct = SyntheticSequence("sunny_city", 4, 32, 96, 1, randomisation=preset("full"))
+    back = KittiSequence(tmp_path, "00")
+    np.testing.assert_array_equal(back[2].image, direct[2].image)
+    np.testing.assert_allclose(back[2].intrinsics, direct.intrinsics, rtol=1e-6)
+    assert "randomisation" in (tmp_path / "sequences" / "00" / "covio.yaml").read_text()

@@ -250,7 +250,7 @@ def apply_image_params(
         for c in range(3):
             x[..., c] = lut[c][image[..., c]]
         if params.vignetting > 0:
-            x *= _vignette(x.shape[0], x.shape[1], params.vignetting)[..., None]
+            x *= _vignette(image.shape[0], image.shape[1], params.vignetting)[..., None]
         if params.blur_sigma >= 0.1:
             x = _blur(x, params.blur_sigma)
         out = np.clip(np.rint(x * 255.0), 0, 255).astype(np.uint8)
