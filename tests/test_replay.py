@@ -222,9 +222,11 @@ def test_replay_config_validates_and_round_trips() -> None:
         "policy": "fifo",
         "use_diversity_test": True,
         "max_bytes": 1000,
-        "similarity_rule": "paper",
-    }
+    }  # the default similarity rule is not written (files as before it existed)
     assert ReplayConfig.from_dict(data) == config
+    centred = ReplayConfig(similarity_rule="centred")
+    assert centred.to_dict()["similarity_rule"] == "centred"
+    assert ReplayConfig.from_dict(centred.to_dict()) == centred
     assert ReplayConfig.from_dict({}) == ReplayConfig()
     assert ReplayConfig() == ReplayConfig(100, 0.95, "diversity", True, None)  # the paper's
     assert ReplayConfig(max_size=np.int64(7)).max_size == 7  # numpy integers accepted as ints

@@ -26,6 +26,19 @@ test, storage budget), taken by both layers and by :class:`covio.online.OnlineCo
 Alternative policies for ablations, through the same interface: ``"fifo"`` (evict the oldest),
 ``"reservoir"`` (reservoir sampling: random eviction that keeps a uniform sample of the stream),
 and ``use_diversity_test=False`` (every newcomer is a candidate).
+
+An alternative similarity, ``ReplayConfig(similarity_rule="centred")``: the cosine of the
+features minus the running mean of every offered feature (:meth:`DiversitySelector.offer` has
+the exact rule). With an encoder trained on one world the paper's features of all frames are
+nearly parallel (ReLU maps, average-pooled: offered maxima around 0.97-0.99 on the synthetic
+domains and on KITTI), so θ = 0.95 admits almost nothing; centring removes that shared part
+(measured in ``benchmarks/buffer_similarity.py``).
+
+The buffer can be seen: :meth:`DiversitySelector.counters` (offers, rejected by the test,
+admitted, evicted, removed; saved with the buffer, unknown for buffers saved before them),
+:attr:`ReplayBuffer.last_max_similarity` (the per-frame log's ``max_similarity``), and
+:func:`read_buffer` + :func:`summarise_buffer` (numpy and PIL only: ``covio buffer inspect``
+and the report read saved buffers with them).
 """
 
 from __future__ import annotations
@@ -131,8 +144,13 @@ class ReplayConfig:
             )
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready (plain numbers, strings, booleans and ``None``)."""
-        return dataclasses.asdict(self)
+        """JSON-ready (plain numbers, strings, booleans and ``None``). ``similarity_rule`` is
+        written only where it is not the default ``"paper"``: a run's description and a
+        learner's saved settings stay what they were before the rule existed."""
+        data = dataclasses.asdict(self)
+        if data["similarity_rule"] == "paper":
+            del data["similarity_rule"]
+        return data
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> ReplayConfig:
@@ -875,7 +893,7 @@ class BufferSummary:
         return clean(
             {
                 "directory": None if self.directory is None else str(self.directory),
-                "config": self.config.to_dict(),
+                "config": dataclasses.asdict(self.config),
                 "size": self.size,
                 "stored_bytes": self.stored_bytes,
                 **self.counters,

@@ -30,8 +30,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "path", type=Path, help="the buffer folder (or a sequence folder holding buffer/)"
     )
     inspect.add_argument("--json", action="store_true", help="print one JSON object instead")
-    # Errors are reported as "covio buffer inspect: error: ...".
-    inspect.set_defaults(func=run_inspect, command="buffer inspect")
+    inspect.set_defaults(func=run_inspect)
 
 
 def run_inspect(args: argparse.Namespace) -> int:
