@@ -173,7 +173,7 @@ def test_export_onnx_cli_errors_are_one_line(
 ) -> None:
     assert main(["export", "onnx", str(tmp_path / "missing"), str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("covio export: error:") and err.count("\n") == 1, err
+    assert err.startswith("covio export onnx: error:") and err.count("\n") == 1, err
     assert "missing" in err
     assert main(["export", "onnx", "shipped", str(tmp_path / "out"), "--opset", "7"]) == 1
     assert "opset must be in 18.." in capsys.readouterr().err
@@ -362,7 +362,7 @@ def test_export_ros2bag_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
     assert "00_turn" in printed and "/covio/odometry 3" in printed
     assert main(["export", "ros2bag", str(tmp_path / "nothing"), str(tmp_path / "o2")]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("covio export: error:") and err.count("\n") == 1, err
+    assert err.startswith("covio export ros2bag: error:") and err.count("\n") == 1, err
     (tmp_path / "kitti_only" / "00_a").mkdir(parents=True)
     (run / "00_turn" / "trajectory_kitti.txt").rename(
         tmp_path / "kitti_only/00_a/trajectory_kitti.txt"
