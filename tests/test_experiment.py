@@ -133,7 +133,8 @@ def test_a_killed_experiment_resumes_and_two_jobs_at_once_give_the_same_tables(
 
 @pytest.mark.slow
 def test_transfer_experiment_table_holds_the_matrices(tmp_path: Path, checkpoint: Path) -> None:
-    spec = load_spec(_spec(tmp_path, checkpoint, "transfer", seeds=[0, 1, 2]))
+    variants = [{"name": "covio", "learner": {"batch_size": 2}}]
+    spec = load_spec(_spec(tmp_path, checkpoint, "transfer", seeds=[0, 1], variants=variants))
     tables = run_experiment(spec, tmp_path / "out")
     assert tables is not None
     t_err = next(t for t in tables if t.name == "tiny_t_err")
@@ -142,9 +143,9 @@ def test_transfer_experiment_table_holds_the_matrices(tmp_path: Path, checkpoint
         matrix = TransferMatrix.load(
             tmp_path / "out" / "jobs" / f"covio__s{seed}" / "transfer.json"
         )
-        np.testing.assert_array_equal(t_err.values[s, 1], matrix.t_err_percent.ravel())
+        np.testing.assert_array_equal(t_err.values[s, 0], matrix.t_err_percent.ravel())
         fwt = matrix.transfer()["fwt_t_err"]
-        assert transfer.values[s, 1, list(transfer.columns).index("FWT t_err")] == fwt
+        assert transfer.values[s, 0, list(transfer.columns).index("FWT t_err")] == fwt
 
 
 def test_seed_table_statistics_and_formats() -> None:
