@@ -208,6 +208,7 @@ def test_spec_errors_name_the_file_and_field(
 
 def test_builtin_specs_load_and_smoke_is_all_five() -> None:
     names = set(builtin_specs())
+    assert {"continual-kitti", "transfer-kitti", "transfer-kitti-robotcar"} <= names
     assert {"transfer", "continual", "batch-size", "buffer", "update-cycles", "smoke"} <= names
     smoke = load_experiments("smoke")
     assert [e.name for e in smoke] == [
