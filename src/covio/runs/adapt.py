@@ -44,7 +44,7 @@ import torch
 from covio.data.frame import Sequence
 from covio.evaluation.kitti import DEFAULT_LENGTHS_M
 from covio.evaluation.rundir import RUN_FILE
-from covio.io import atomic_write_text
+from covio.io import atomic_write_text, check_or_write_json
 from covio.models.bundle import Networks
 from covio.models.checkpoint import load_checkpoint, save_checkpoint
 from covio.online import Learner, OnlineConfig, StepResult
@@ -189,20 +189,20 @@ class AdaptRun:
     def _check_or_write_description(self) -> None:
         path = self.run_dir / RUN_FILE
         ours = json.loads(json.dumps(self.description()))
+        stored = None
         if path.is_file():
             stored = json.loads(path.read_text())
             if isinstance(stored.get("online"), dict):  # written by an older covio: normalise
                 stored["online"] = OnlineConfig.from_dict(stored["online"]).to_dict()
                 stored = json.loads(json.dumps(stored))
             stored.setdefault("skip_bad_frames", False)
-            if stored != ours:
-                changed = sorted(k for k in set(stored) | set(ours) if stored.get(k) != ours.get(k))
-                raise ValueError(
-                    f"{self.run_dir}: holds a run with a different {', '.join(changed)}; "
-                    "re-run the same command to resume, or use a new run directory"
-                )
-        else:
-            atomic_write_text(path, json.dumps(ours, indent=2) + "\n")
+        check_or_write_json(
+            path,
+            ours,
+            stored,
+            f"{self.run_dir}: holds a run with a different",
+            "; re-run the same command to resume, or use a new run directory",
+        )
 
     # --- state --------------------------------------------------------------------------------
     @property

@@ -51,7 +51,7 @@ import yaml
 from covio.evaluation.continual import TransferMatrix, adaptation_quality, retention_quality
 from covio.evaluation.rundir import read_json_object
 from covio.evaluation.tables import SeedTable, experiment_page
-from covio.io import atomic_write_text
+from covio.io import atomic_write_text, check_or_write_json
 from covio.online import OnlineConfig
 
 __all__ = [
@@ -419,17 +419,13 @@ def _run_job_worker(job_data: dict[str, Any], out: str) -> str:
 # ---------------------------------------------------------------- the experiment
 def _check_or_write(out: Path, spec: ExperimentSpec) -> None:
     path = out / "experiment.json"
-    ours = spec.to_dict()
-    if path.is_file():
-        stored = read_json_object(path)
-        if stored != ours:
-            changed = sorted(k for k in set(stored) | set(ours) if stored.get(k) != ours.get(k))
-            raise ValueError(
-                f"{out}: holds an experiment with a different {', '.join(changed)}; "
-                "use the same spec to continue it, or a new --out"
-            )
-    else:
-        atomic_write_text(path, json.dumps(ours, indent=2) + "\n")
+    check_or_write_json(
+        path,
+        spec.to_dict(),
+        read_json_object(path) if path.is_file() else None,
+        f"{out}: holds an experiment with a different",
+        "; use the same spec to continue it, or a new --out",
+    )
 
 
 def run_experiment(
