@@ -86,6 +86,12 @@ def test_tables_are_the_numbers_of_the_jobs_files(tmp_path: Path, checkpoint: Pa
                 [(online[0]["t_err_percent"], online[0]["r_err_deg_per_100m"])],
             )
             np.testing.assert_allclose(quality.values[s, r], [*aq, *rq])
+    # A finished job keeps its final learner and buffers, not the resume state.
+    job = jobs / "covio__s0"
+    assert not (job / "state").exists() and (job / "done.json").is_file()
+    assert not (job / "00_forest_road_s1" / "learner.pt").exists()
+    assert (job / "00_forest_road_s1" / "buffer").is_dir()
+    assert (job / "01_snowy_road_s2" / "learner.pt").is_file()
     # Only-source learns nothing: its error after all equals its online error, RQ is 0.
     np.testing.assert_array_equal(t_err.values[:, 0, 0], t_err.values[:, 0, 2])
     np.testing.assert_array_equal(quality.values[:, 0, 2], 0.0)
@@ -219,8 +225,8 @@ def test_builtin_specs_load_and_smoke_is_all_five() -> None:
         "update-cycles",
     ]
     for experiment in smoke:
-        assert all(":frames=12" in s for s in experiment.sequences)
-        assert len(experiment.seeds) >= 3 and experiment.lengths_m == (5.0, 10.0)
+        assert all(":frames=10" in s for s in experiment.sequences)
+        assert len(experiment.seeds) >= 3 and experiment.lengths_m == (2.5, 5.0)
     cycles = next(e for e in smoke if e.name == "update-cycles")
     assert [j.online.update_cycles for j in cycles.jobs()][::3] == [1, 2, 3, 5, 10]
     buffer = load_spec("buffer")

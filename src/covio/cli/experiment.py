@@ -10,14 +10,16 @@ from typing import TYPE_CHECKING
 from covio.cli.options import add_output_folder_option
 
 if TYPE_CHECKING:
+    from covio.evaluation.tables import SeedTable
     from covio.runs.experiment import Job
 
 DESCRIPTION = (
     "Run an experiment: every variant (a table row) once per seed as an independent, resumable "
     "job under OUT/jobs/, then the tables (mean ± std over the seeds) in OUT/tables/ "
     "(Markdown, JSON, PNG) and OUT/report.html. SPEC is a YAML file or a built-in spec "
-    "(--list); a suite (smoke) runs each of its experiments in OUT/<name>/. A killed "
-    "experiment continues where it stopped when run again; --jobs N runs N jobs at once. "
+    "(--list); a suite (smoke) runs each of its experiments in OUT/<name>/, all their jobs in "
+    "one pool. A killed experiment continues where it stopped when run again; --jobs N runs "
+    "N jobs at once. "
     "--dry-run prints the jobs, --emit FILE writes one shell command per job (for a "
     "scheduler), --tables-only collects the tables of finished jobs."
 )
@@ -61,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         job_commands,
         job_done,
         load_experiments,
-        run_experiment,
+        run_experiments,
     )
 
     if args.list:
@@ -120,12 +122,12 @@ def run(args: argparse.Namespace) -> int:
             atomic_write_text(args.emit, "\n".join(lines) + "\n")
             print(f"wrote {len(lines)} commands to {args.emit}")
         return 0
-    all_tables = []
-    for exp in experiments:
-        out = out_of(exp.name)
-        if args.tables_only:
-            tables = collect_tables(exp, out)
-        else:
+    results: dict[str, list[SeedTable] | None] = {}
+    if args.tables_only:
+        results = {exp.name: collect_tables(exp, out_of(exp.name)) for exp in experiments}
+    else:
+        selected = []
+        for exp in experiments:
             only = None
             if args.job:
                 only = [
@@ -135,17 +137,27 @@ def run(args: argparse.Namespace) -> int:
                 ]
                 if suite and not only:
                     continue
-            progress = _Progress(exp.name, len(exp.jobs() if only is None else only))
-            collected = run_experiment(exp, out, jobs=args.jobs, only=only, on_job=progress)
-            if collected is None:
-                print(f"{exp.name}: jobs still missing; run the others, then --tables-only")
-                continue
-            tables = collected
+            selected.append((exp, out_of(exp.name), only))
+        progress = {
+            exp.name: _Progress(exp.name, len(exp.jobs() if only is None else only))
+            for exp, _, only in selected
+        }
+        collected = run_experiments(
+            selected, jobs=args.jobs, on_job=lambda exp, job, said: progress[exp.name](job, said)
+        )
+        results = {
+            exp.name: tables for (exp, _, _), tables in zip(selected, collected, strict=True)
+        }
+    all_tables = []
+    for name, tables in results.items():
+        if tables is None:
+            print(f"{name}: jobs still missing; run the others, then --tables-only")
+            continue
         all_tables += tables
         for table in tables:
             print()
             print(table.to_markdown())
-        print(f"tables: {out / 'tables'}   report: {out / 'report.html'}")
+        print(f"tables: {out_of(name) / 'tables'}   report: {out_of(name) / 'report.html'}")
     if suite and all_tables:
         from covio.evaluation.tables import experiment_page
         from covio.io import atomic_write_text

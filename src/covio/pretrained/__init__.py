@@ -21,6 +21,7 @@ free metadata. ~27 M parameters fit in well under 50 MB. Loading restores float3
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import lzma
@@ -95,9 +96,16 @@ def load_covz(path: str | Path | io.BytesIO, source: str | None = None) -> Netwo
     """Load a ``.covz`` file as :class:`Networks` (float32, eval mode, CPU)."""
     data = path.getvalue() if isinstance(path, io.BytesIO) else Path(path).read_bytes()
     source = source or str(path)
+    return _networks(*_decompress(data, source), source)
+
+
+def _decompress(data: bytes, source: str) -> tuple[dict[str, Any], bytes]:
     header, compressed = _read(data, source)
     compression = header.get("compression", "lzma")
-    payload = compressed if compression == "none" else lzma.decompress(compressed)
+    return header, compressed if compression == "none" else lzma.decompress(compressed)
+
+
+def _networks(header: dict[str, Any], payload: bytes, source: str) -> Networks:
     entries = header["tensors"]
     halves = sum(int(np.prod(shape)) for _, _, shape, dtype in entries if dtype == "float16")
     high = np.frombuffer(payload, np.uint8, halves, 0)
@@ -125,9 +133,16 @@ def _shipped_bytes() -> bytes:
     return resources.files(__package__).joinpath(SHIPPED).read_bytes()
 
 
+@functools.lru_cache(maxsize=1)
+def _shipped_payload() -> tuple[dict[str, Any], bytes]:
+    # The package's file does not change while a process runs: decompress it once (~1.4 s of
+    # lzma per load otherwise; an experiment worker loads it twice per job).
+    return _decompress(_shipped_bytes(), SHIPPED)
+
+
 def load_shipped() -> Networks:
-    """The model shipped with covio (see the module docstring)."""
-    return load_covz(io.BytesIO(_shipped_bytes()), source=SHIPPED)
+    """The model shipped with covio (see the module docstring); a new copy on every call."""
+    return _networks(*_shipped_payload(), SHIPPED)
 
 
 def shipped_metadata() -> dict[str, Any]:

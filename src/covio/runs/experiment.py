@@ -21,9 +21,11 @@ and "without" = its online error while it was learnt.
 Layout of ``OUT``::
 
     experiment.json         the spec as resolved (a re-run must resolve to the same)
-    jobs/<job>/             one job: the AdaptRun directory (run.json, state/, NN_<name>/ ...)
-                            plus after/NN_<name>/ and done.json (transfer jobs: the transfer
-                            matrix's files)
+    jobs/<job>/             one job: the AdaptRun directory (run.json, NN_<name>/ ...) plus
+                            after/NN_<name>/ and done.json (transfer jobs: the transfer
+                            matrix's files). Once done, a job keeps only its final learner
+                            (the last NN_<name>/learner.pt) and drops the resume state
+                            (state/) and the other sequences' learner.pt: ~50 MB each.
     tables/<name>.md|json|png   the table (mean ± std over the seeds)
     report.html             every table on one page
 
@@ -39,6 +41,7 @@ import dataclasses
 import json
 import os
 import re
+import shutil
 import string
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -64,6 +67,7 @@ __all__ = [
     "load_experiments",
     "load_spec",
     "run_experiment",
+    "run_experiments",
     "run_job",
 ]
 
@@ -405,7 +409,22 @@ def run_job(job: Job, out: str | Path, *, progress: bool = False) -> Path:
             metrics = sequence_metrics(record, job.lengths_m, extra)
             write_sequence_folder(directory / "after", folder.name, record, metrics)
     atomic_write_text(directory / DONE_FILE, json.dumps(job.to_dict(), indent=2) + "\n")
+    if job.kind != "transfer":
+        _drop_resume_state(directory, folders)
     return directory
+
+
+def _drop_resume_state(directory: Path, folders: Sequence[Path]) -> None:
+    """A finished job needs no resume state: remove ``state/`` and the learners of all but the
+    last sequence (the final model stays), ~50 MB each at the shipped size; the buffers,
+    trajectories, logs and metrics stay. Called after ``done.json`` is written, so a kill in
+    between leaves a finished job with a little more on disk, never a broken one."""
+    from covio.online import Learner
+    from covio.runs.adapt import STATE_DIR
+
+    shutil.rmtree(directory / STATE_DIR, ignore_errors=True)
+    for folder in folders[:-1]:
+        (folder / Learner.STATE_FILE).unlink(missing_ok=True)
 
 
 def _run_job_worker(job_data: dict[str, Any], out: str) -> str:
@@ -438,36 +457,62 @@ def run_experiment(
 ) -> list[SeedTable] | None:
     """Run the jobs that are not done yet (``only``: just those names), ``jobs`` at once, then
     write the tables (all jobs done) and return them (``None`` while jobs are missing)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _check_or_write(out, spec)
-    selected = spec.jobs()
-    if only is not None:
-        names = {job.name for job in selected}
-        unknown = sorted(set(only) - names)
-        if unknown:
-            raise ValueError(f"no job named {unknown}; jobs: {sorted(names)}")
-        selected = [job for job in selected if job.name in set(only)]
-    todo = [job for job in selected if not job_done(out, job)]
-    for job in selected:
-        if job not in todo and on_job is not None:
-            on_job(job, "done before")
+
+    def each(_: ExperimentSpec, job: Job, status: str) -> None:
+        if on_job is not None:
+            on_job(job, status)
+
+    return run_experiments([(spec, out, only)], jobs=jobs, on_job=each)[0]
+
+
+def run_experiments(
+    experiments: Sequence[tuple[ExperimentSpec, str | Path, Sequence[str] | None]],
+    *,
+    jobs: int = 1,
+    on_job: Callable[[ExperimentSpec, Job, str], None] | None = None,
+) -> list[list[SeedTable] | None]:
+    """:func:`run_experiment` for several experiments (a suite) at once: ``(spec, out, only)``
+    each; their jobs share one pool of ``jobs`` processes, so that no worker idles at the end of
+    one experiment while another has jobs left. Returns each experiment's tables (or ``None``)."""
+    todo: list[tuple[ExperimentSpec, Path, Job]] = []
+    for spec, out, only in experiments:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        _check_or_write(out, spec)
+        selected = spec.jobs()
+        if only is not None:
+            names = {job.name for job in selected}
+            unknown = sorted(set(only) - names)
+            if unknown:
+                raise ValueError(f"no job named {unknown}; jobs: {sorted(names)}")
+            selected = [job for job in selected if job.name in set(only)]
+        for job in selected:
+            if not job_done(out, job):
+                todo.append((spec, out, job))
+            elif on_job is not None:
+                on_job(spec, job, "done before")
     if jobs <= 1:
-        for job in todo:
+        for spec, out, job in todo:
             run_job(job, out)
             if on_job is not None:
-                on_job(job, "done")
+                on_job(spec, job, "done")
     else:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(jobs, mp_context=mp.get_context("spawn")) as pool:
-            futures = {pool.submit(_run_job_worker, job.to_dict(), str(out)): job for job in todo}
+            futures = {
+                pool.submit(_run_job_worker, job.to_dict(), str(out)): (spec, job)
+                for spec, out, job in todo
+            }
             for future in as_completed(futures):
                 future.result()
                 if on_job is not None:
-                    on_job(futures[future], "done")
-    return collect_tables(spec, out) if all(job_done(out, j) for j in spec.jobs()) else None
+                    on_job(*futures[future], "done")
+    return [
+        collect_tables(spec, out) if all(job_done(out, j) for j in spec.jobs()) else None
+        for spec, out, _ in experiments
+    ]
 
 
 def job_commands(spec_argument: str, out: str | Path, spec: ExperimentSpec) -> list[str]:

@@ -1,6 +1,6 @@
-# All five synthetic experiments at the smallest size (12 frames per domain, one update cycle,
-# 5 and 10 m segments): checks that everything runs end to end; not for numbers. Measured: 72 jobs,
-# 662 s with --jobs 2 on the 2-core development machine.
+# All five synthetic experiments at the smallest size (10 frames per domain, one update cycle,
+# 2.5 and 5 m segments): checks that everything runs end to end; not for numbers. The suite's
+# 72 jobs share one pool of processes. Measured: see the README ("The paper's experiments").
 suite: [transfer, continual, batch-size, buffer, update-cycles]
 name: smoke
-overrides: {frames: 12, learner: {update_cycles: 1}, lengths_m: [5, 10]}
+overrides: {frames: 10, learner: {update_cycles: 1}, lengths_m: [2.5, 5]}
