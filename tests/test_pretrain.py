@@ -235,3 +235,27 @@ def test_randomisation_draws_once_per_triplet_noise_per_frame() -> None:
     grey = (out[:, :, 0] == out[:, :, 1]).flatten(2).all(-1)  # (B, 3): per frame
     assert torch.equal(grey, grey[:, :1].expand_as(grey))  # one coin per triplet
     assert not torch.equal(out[:, 0], out[:, 1])
+
+
+def test_init_from_starts_at_the_checkpoints_weights_at_another_resolution(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    from covio.models.bundle import ModelConfig, Networks
+    from covio.models.checkpoint import save_checkpoint
+
+    torch.manual_seed(5)
+    start = Networks(ModelConfig(height=64, width=64))
+    path = save_checkpoint(start, tmp_path / "start")
+    # No epoch: the run's weights are exactly the checkpoint's, at the run's own resolution.
+    frozen = dataclasses.replace(TINY, init_from=str(path), epochs=0)
+    nets = pretrain(frozen, tmp_path / "a", progress=False)
+    assert (nets.config.height, nets.config.width) == (TINY.height, TINY.width)
+    for key, value in start.state_dict().items():
+        assert torch.equal(nets.state_dict()[key], value), key
+    # With an epoch it trains from there.
+    tuned = pretrain(dataclasses.replace(frozen, epochs=1), tmp_path / "b", progress=False)
+    assert any(not torch.equal(tuned.state_dict()[k], v) for k, v in start.state_dict().items())
+    with pytest.raises(ValueError, match="backbone resnet34"):
+        other = save_checkpoint(
+            Networks(ModelConfig(height=64, width=64, backbone="resnet34")), tmp_path / "r34"
+        )
+        pretrain(dataclasses.replace(TINY, init_from=str(other)), tmp_path / "c", progress=False)

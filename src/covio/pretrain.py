@@ -52,7 +52,7 @@ from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write_bytes, atomic_write_text
 from covio.losses import LossConfig, LossTerms, self_supervised_loss
 from covio.models.bundle import ModelConfig, Networks
-from covio.models.checkpoint import save_checkpoint
+from covio.models.checkpoint import load_checkpoint, save_checkpoint
 
 __all__ = [
     "PretrainConfig",
@@ -106,6 +106,11 @@ class PretrainConfig:
             camera height, pitch and field of view of each synthetic source sequence from its
             seed (:func:`synthetic_sequences`). The draws come from the run's seeded generator:
             deterministic, and resumed runs continue them.
+        init_from: start from this checkpoint's weights (any :func:`load_checkpoint` path, a
+            ``.covz`` file or ``shipped``) instead of random or ImageNet weights: a fine-tuning
+            stage, e.g. at a higher resolution (the networks are fully convolutional; its
+            backbone and scales must match). ``initial_depth_m`` / ``initial_forward_m`` then do
+            nothing (the heads are trained already).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -135,6 +140,7 @@ class PretrainConfig:
     compile_loss: bool = False
     loss: LossConfig = field(default_factory=LossConfig)
     randomisation: str | None = None
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
@@ -233,6 +239,18 @@ class TripletDataset:
 
     def batch(self, indices: Sequence[int]) -> TripletBatch:
         return TripletBatch.collate([self[i] for i in indices])
+
+
+def _load_initial_weights(nets: Networks, path: str) -> None:
+    """``nets`` takes the weights of the checkpoint ``path`` (same backbone and scales)."""
+    source = load_checkpoint(path)
+    mine, theirs = nets.config, source.config
+    if (mine.backbone, mine.scales) != (theirs.backbone, theirs.scales):
+        raise ValueError(
+            f"init_from {path}: backbone {theirs.backbone} scales {list(theirs.scales)}, but "
+            f"this run trains backbone {mine.backbone} scales {list(mine.scales)}"
+        )
+    nets.load_state_dict(source.state_dict())
 
 
 def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:
@@ -399,7 +417,10 @@ def pretrain(
     try:
         torch.manual_seed(config.seed)
         nets = Networks(config.model_config(), config.imagenet_weights)
-        nets.initialise_heads(config.initial_depth_m, config.initial_forward_m)
+        if config.init_from is not None:
+            _load_initial_weights(nets, config.init_from)
+        else:
+            nets.initialise_heads(config.initial_depth_m, config.initial_forward_m)
         nets = set_memory_format(nets.to(device), config.channels_last)
         dataset = TripletDataset(
             sequences if sequences is not None else synthetic_sequences(config),

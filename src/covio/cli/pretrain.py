@@ -101,6 +101,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "%(default)s; 'none': PyTorch's default init, as the reference)",
     )
     add_hidden_alias(parser, "--initial-forward", renamed)
+    parser.add_argument(
+        "--init-from",
+        metavar="CKPT",
+        help="start from this checkpoint's weights (a covio checkpoint, .covz or 'shipped'; "
+        "same backbone and scales, any resolution): a fine-tuning stage",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
     add_progress_option(parser)
@@ -168,6 +174,7 @@ def run(args: argparse.Namespace) -> int:
         compile_loss=args.compile_loss,
         loss=LossConfig(),
         randomisation=None if args.randomise == "none" else args.randomise,
+        init_from=args.init_from,
     )
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
