@@ -1,20 +1,24 @@
 """What the live view (covio.viewer.LiveView) costs the learner and the predictor.
 
-The shipped model (192x64, ResNet-18), default learner settings, the synthetic
-``synth:sunny_city`` sequence, one torch thread:
+The shipped model, default learner settings, the synthetic ``synth:sunny_city`` sequence,
+one torch thread:
 
 * synchronous learner (``covio adapt``'s loop, :func:`covio.runs.sequence.step_frames`):
-  seconds per frame with no viewer, a viewer with no client, a viewer with a stalled client
-  (connected, subscribed, never reads) and a viewer recording MCAP. The conditions alternate
-  (A B C D A B C D ...) so that drift on a shared machine spreads over all of them; the poses
-  of every condition are compared with the first (they must be identical);
+  seconds per frame with no viewer, a viewer with no client (it then runs no depth pass and
+  builds no message), a viewer with a stalled client (connected, subscribed to everything,
+  never reads) and a viewer recording MCAP. A run without the view comes before and after
+  every run with it (none A none B none C none A ...), and each run with the view is compared
+  with the mean of its two neighbours: drift on a shared machine cancels to first order. The
+  overhead is the median of these paired ratios over the repeats; the poses of every run are
+  compared with the first (they must be identical);
 * asynchronous run (``covio run --async``, :class:`covio.runs.RealtimeRun` at 10 Hz): the
   predictor's latency p50 / p95 and the learner's adapted fraction without and with a viewer
-  (no client), alternating;
-* the run thread's cost of one ``on_frame`` call, and the view thread's own time per frame.
+  (no client), paired the same way;
+* the run thread's cost of one ``on_frame`` call, the view thread's own time per frame, and
+  the host's steal time over the benchmark (``top``'s ``st``: how quiet the machine was).
 
     flock /tmp/covio-heavy.lock .venv/bin/python benchmarks/viewer_overhead.py \
-        [--frames 30] [--repeats 3] [--out benchmarks/results/viewer_overhead.json]
+        [--frames 20] [--repeats 3] [--out benchmarks/results/viewer_overhead.json]
 """
 
 from __future__ import annotations
@@ -85,6 +89,20 @@ def stalled_client(port: int) -> socket.socket:
     return sock
 
 
+CONDITIONS = ("no_client", "stalled", "mcap")
+
+
+def _cpu_times() -> list[int]:
+    with open("/proc/stat") as f:
+        return [int(v) for v in f.readline().split()[1:]]
+
+
+def _steal_percent(before: list[int], after: list[int]) -> float | None:
+    """The host's steal time over the benchmark, % of all CPU time (``top``'s ``st``)."""
+    delta = [b - a for a, b in zip(before, after, strict=True)]
+    return 100.0 * delta[7] / sum(delta) if len(delta) > 7 and sum(delta) else None
+
+
 def sync_run(nets: Any, sequence: Any, name: str, view: LiveView | None) -> tuple[float, Any]:
     learner = Learner(copy.deepcopy(nets), OnlineConfig())
     learner.begin_sequence(name)
@@ -94,7 +112,7 @@ def sync_run(nets: Any, sequence: Any, name: str, view: LiveView | None) -> tupl
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--frames", type=int, default=30)
+    parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--async-frames", type=int, default=60)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/viewer_overhead.json"))
@@ -104,37 +122,48 @@ def main() -> None:
     H, W = nets.config.height, nets.config.width
     spec = f"synth:sunny_city:frames={args.frames}"
     [(name, sequence)] = open_sequences([spec], H, W, None, {})
-    sync: dict[str, list[float]] = {k: [] for k in ("none", "no_client", "stalled", "mcap")}
+    sync: dict[str, list[float]] = {k: [] for k in ("none", *CONDITIONS)}
+    paired: dict[str, list[float]] = {k: [] for k in CONDITIONS}
     identical: dict[str, bool] = {}
     view_busy: list[float] = []
     reference = None
     depth_share = None
+    steal_before = _cpu_times()
+    # A run without the view before and after every run with it: each condition is compared
+    # with the mean of its two neighbours (drift on a shared machine cancels to first order).
+    schedule = [c for _ in range(args.repeats) for pair in CONDITIONS for c in ("none", pair)]
+    schedule.append("none")
+    times: list[float] = []
     with tempfile.TemporaryDirectory() as tmp:
-        for repeat in range(args.repeats):
-            for condition in sync:
-                view: LiveView | None = None
-                client = None
-                if condition == "no_client":
-                    view = LiveView(port=0)
-                elif condition == "stalled":
-                    view = LiveView(port=0)
-                    client = stalled_client(view.port or 0)
-                    time.sleep(0.5)
-                elif condition == "mcap":
-                    view = LiveView(port=None, mcap_path=Path(tmp) / f"run{repeat}.mcap")
-                seconds, poses = sync_run(nets, sequence, name, view)
-                if view is not None:
-                    view.close()
-                    view_busy.append(view.busy_s / max(view.published, 1))
-                if client is not None:
-                    client.close()
-                if reference is None:
-                    reference = poses
-                identical[condition] = identical.get(condition, True) and bool(
-                    np.array_equal(poses, reference)
-                )
-                sync[condition].append(seconds)
-                print(f"sync {condition} repeat {repeat}: {seconds:.3f} s/frame", flush=True)
+        for run, condition in enumerate(schedule):
+            view: LiveView | None = None
+            client = None
+            if condition == "no_client":
+                view = LiveView(port=0)
+            elif condition == "stalled":
+                view = LiveView(port=0)
+                client = stalled_client(view.port or 0)
+                time.sleep(0.5)
+            elif condition == "mcap":
+                view = LiveView(port=None, mcap_path=Path(tmp) / f"run{run}.mcap")
+            seconds, poses = sync_run(nets, sequence, name, view)
+            if view is not None:
+                view.close()
+                view_busy.append(view.busy_s / max(view.published, 1))
+            if client is not None:
+                client.close()
+            if reference is None:
+                reference = poses
+            identical[condition] = identical.get(condition, True) and bool(
+                np.array_equal(poses, reference)
+            )
+            sync[condition].append(seconds)
+            times.append(seconds)
+            print(f"sync run {run} {condition}: {seconds:.3f} s/frame", flush=True)
+        for run, condition in enumerate(schedule):
+            if condition != "none":
+                neighbours = 0.5 * (times[run - 1] + times[run + 1])
+                paired[condition].append(100.0 * (times[run] / neighbours - 1.0))
 
         # the run thread's cost of one on_frame call (queue full: drops included)
         event = FrameEvent(name, 0, 0.0, np.zeros((H, W, 3), np.uint8), np.eye(4))
@@ -149,36 +178,44 @@ def main() -> None:
             for k in ("none", "viewer")
         }
         async_spec = f"synth:sunny_city:frames={args.async_frames}"
-        for repeat in range(args.repeats):
-            for condition in asynchronous:
-                async_view = LiveView(port=0) if condition == "viewer" else None
-                metrics: dict[str, Any] = {}
+        async_schedule = [c for _ in range(args.repeats) for c in ("none", "viewer")] + ["none"]
+        p50: list[float] = []
+        for repeat, condition in enumerate(async_schedule):
+            async_view = LiveView(port=0) if condition == "viewer" else None
+            metrics: dict[str, Any] = {}
 
-                def keep(_folder: str, m: dict[str, Any], out: dict[str, Any] = metrics) -> None:
-                    out.update(m)
+            def keep(_folder: str, m: dict[str, Any], out: dict[str, Any] = metrics) -> None:
+                out.update(m)
 
-                RealtimeRun(
-                    run_dir=Path(tmp) / f"async-{condition}-{repeat}",
-                    networks=copy.deepcopy(nets),
-                    sequences=open_sequences([async_spec], H, W, None, {}),
-                    online=OnlineConfig(),
-                    rate_hz=10.0,
-                    save_weights=False,
-                    lengths_m=(10.0,),
-                    observer=async_view,
-                ).run(on_sequence=keep)
-                if async_view is not None:
-                    async_view.close()
-                    depth_share = async_view.depth_images / max(async_view.published, 1)
-                for key, values in asynchronous[condition].items():
-                    values.append(float(metrics[key]))
-                print(
-                    f"async {condition} repeat {repeat}: latency p50 "
-                    f"{1e3 * metrics['latency_p50_s']:.1f} ms p95 "
-                    f"{1e3 * metrics['latency_p95_s']:.1f} ms, adapted "
-                    f"{metrics['learner_adapted_fraction']:.2f}",
-                    flush=True,
-                )
+            RealtimeRun(
+                run_dir=Path(tmp) / f"async-{condition}-{repeat}",
+                networks=copy.deepcopy(nets),
+                sequences=open_sequences([async_spec], H, W, None, {}),
+                online=OnlineConfig(),
+                rate_hz=10.0,
+                save_weights=False,
+                lengths_m=(10.0,),
+                observer=async_view,
+            ).run(on_sequence=keep)
+            if async_view is not None:
+                async_view.close()
+                depth_share = async_view.depth_images / max(async_view.published, 1)
+            for key, values in asynchronous[condition].items():
+                values.append(float(metrics[key]))
+            p50.append(float(metrics["latency_p50_s"]))
+            print(
+                f"async {condition} run {repeat}: latency p50 "
+                f"{1e3 * metrics['latency_p50_s']:.1f} ms p95 "
+                f"{1e3 * metrics['latency_p95_s']:.1f} ms, adapted "
+                f"{metrics['learner_adapted_fraction']:.2f}",
+                flush=True,
+            )
+        async_paired = [
+            100.0 * (p50[k] / (0.5 * (p50[k - 1] + p50[k + 1])) - 1.0)
+            for k, c in enumerate(async_schedule)
+            if c == "viewer"
+        ]
+    steal_percent = _steal_percent(steal_before, _cpu_times())
 
     def summary(values: list[float]) -> dict[str, float]:
         return {"median": float(np.median(values)), "min": min(values), "max": max(values)}
@@ -192,7 +229,7 @@ def main() -> None:
             "torch_threads": 1,
         },
         "settings": {
-            "model": "shipped (ResNet-18, 192x64)",
+            "model": f"shipped (ResNet-18, {W}x{H})",
             "sequence": spec,
             "online": OnlineConfig().to_dict(),
             "repeats": args.repeats,
@@ -200,17 +237,16 @@ def main() -> None:
             "async_rate_hz": 10.0,
         },
         "sync_seconds_per_frame": {k: summary(v) for k, v in sync.items()},
-        "sync_overhead_percent": {
+        "sync_overhead_percent": {k: float(np.median(v)) for k, v in paired.items()},
+        "sync_overhead_percent_per_repeat": paired,
+        "sync_overhead_percent_unpaired": {
             k: 100.0 * (float(np.median(v)) / base - 1.0) for k, v in sync.items() if k != "none"
         },
+        "host_steal_percent": steal_percent,
         "sync_poses_identical": identical,
         "async": {k: {m: summary(v) for m, v in per.items()} for k, per in asynchronous.items()},
-        "async_latency_p50_overhead_percent": 100.0
-        * (
-            float(np.median(asynchronous["viewer"]["latency_p50_s"]))
-            / float(np.median(asynchronous["none"]["latency_p50_s"]))
-            - 1.0
-        ),
+        "async_latency_p50_overhead_percent": float(np.median(async_paired)),
+        "async_latency_p50_overhead_percent_per_repeat": async_paired,
         "on_frame_call_s": on_frame_s,
         "view_thread_seconds_per_frame": float(np.median(view_busy)) if view_busy else None,
         "async_depth_images_per_frame": depth_share,

@@ -244,6 +244,30 @@ def test_no_client_and_a_stalled_client_leave_the_poses_bit_identical(
     assert np.array_equal(plain, behind)
 
 
+def test_with_nobody_watching_the_view_runs_no_depth_pass_and_a_late_client_sees_it_all(
+    networks: Networks,
+) -> None:
+    with LiveView(port=0, depth_budget=None) as view:
+        _run(networks, view)
+        view.close()
+        # every frame passed through the view, none needed a depth image or a message
+        assert view.published == FRAMES and view.depth_images == 0 and not view.errors
+        assert len(view._estimate_poses) == FRAMES  # the trajectory kept growing
+    with LiveView(port=0, depth_budget=None) as view:
+        client = FoxgloveClient(view.port or 0)
+        channels = client.advertised(len(TOPICS))
+        depth = [i for i, c in channels.items() if c["topic"] == "/covio/depth/image"]
+        client.subscribe(depth)
+        deadline = time.monotonic() + 10
+        while not view.subscribers("/covio/depth/image"):
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        _run(networks, view)
+        view.close()
+        client.close()
+        assert view.depth_images == FRAMES  # the depth topic has a subscriber
+
+
 def test_covio_adapt_and_run_async_record_an_mcap_file(networks: Networks, tmp_path: Path) -> None:
     checkpoint = save_checkpoint(networks, tmp_path / "model")
     common = [SPEC, "--checkpoint", str(checkpoint), "--update-cycles", "1", "--no-weights"]

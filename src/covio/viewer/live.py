@@ -398,14 +398,16 @@ class LiveView:
                 data=rgb.tobytes(),
             )
 
+        wanted = self._wanted
         T = np.asarray(event.T_world_cam, dtype=np.float64)
         map_world = np.eye(4)
         map_world[:3, :3] = R_MAP_WORLD
-        self._image.log(raw(event.image), log_time=now_ns)
+        if wanted(TOPIC_IMAGE):
+            self._image.log(raw(event.image), log_time=now_ns)
         due = time.perf_counter() >= self._next_depth_s or new_sequence
         if self.depth_every and self.published % self.depth_every == 0 and due:
             self._refresh_depth(force=new_sequence)
-            if self._depth_view is not None:
+            if self._depth_view is not None and wanted(TOPIC_DEPTH):
                 began = time.perf_counter()
                 disparity = self._depth_view.disparity(event.image)
                 self._depth.log(raw(colourise_disparity(disparity)), log_time=now_ns)
@@ -413,25 +415,40 @@ class LiveView:
                 if self.depth_budget is not None:
                     took = time.perf_counter() - began
                     self._next_depth_s = began + took / self.depth_budget
-        self._transforms.log(
-            FrameTransforms(
-                transforms=[transform("map", "world", map_world), transform("world", "camera", T)]
-            ),
-            log_time=now_ns,
-        )
+        if wanted(TOPIC_TRANSFORMS):
+            self._transforms.log(
+                FrameTransforms(
+                    transforms=[
+                        transform("map", "world", map_world),
+                        transform("world", "camera", T),
+                    ]
+                ),
+                log_time=now_ns,
+            )
+        # The trajectories grow even when nobody watches: a client that connects later sees
+        # them whole.
         self._estimate_poses.append(pose(T))
-        self._estimate.log(
-            PosesInFrame(timestamp=stamp, frame_id="world", poses=self._estimate_poses),
-            log_time=now_ns,
-        )
+        if wanted(TOPIC_ESTIMATE):
+            self._estimate.log(
+                PosesInFrame(timestamp=stamp, frame_id="world", poses=self._estimate_poses),
+                log_time=now_ns,
+            )
         if event.ground_truth is not None:
             truth = np.asarray(event.ground_truth, dtype=np.float64)
             if self._truth_origin is None:
                 self._truth_origin = np.linalg.inv(truth)
             self._truth_poses.append(pose(self._truth_origin @ truth))
-            self._ground_truth.log(
-                PosesInFrame(timestamp=stamp, frame_id="world", poses=self._truth_poses),
-                log_time=now_ns,
-            )
-        self._stats.log(json.dumps(stats_message(event, self.dropped)), log_time=now_ns)
+            if wanted(TOPIC_GROUND_TRUTH):
+                self._ground_truth.log(
+                    PosesInFrame(timestamp=stamp, frame_id="world", poses=self._truth_poses),
+                    log_time=now_ns,
+                )
+        if wanted(TOPIC_STATS):
+            self._stats.log(json.dumps(stats_message(event, self.dropped)), log_time=now_ns)
         self.published += 1
+
+    def _wanted(self, topic: str) -> bool:
+        """Whether a message on ``topic`` goes anywhere: an MCAP file records everything, the
+        server only what a client subscribed to (so with nobody watching, the view neither
+        runs its depth pass nor builds messages)."""
+        return self.mcap is not None or self.subscribers(topic) > 0
