@@ -9,6 +9,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -259,3 +260,31 @@ def test_init_from_starts_at_the_checkpoints_weights_at_another_resolution(tmp_p
             Networks(ModelConfig(height=64, width=64, backbone="resnet34")), tmp_path / "r34"
         )
         pretrain(dataclasses.replace(TINY, init_from=str(other)), tmp_path / "c", progress=False)
+
+
+def test_strided_triplets_are_every_sth_kept_frame_with_summed_distances() -> None:
+    from covio.data.gating import gate_sequence
+    from covio.pretrain import TripletDataset
+    from covio.synth import SyntheticSequence
+
+    sequence = SyntheticSequence("sunny_city", frames=12, height=32, width=96, seed=4)
+    kept = list(gate_sequence((sequence[i] for i in range(len(sequence))), 0.2))
+    images = [np.asarray(frame.image) for _, frame, _ in kept]
+    distances = [distance for _, _, distance in kept]
+    one = TripletDataset([sequence], 32, 96)
+    both = TripletDataset([sequence], 32, 96, strides=(1, 3))
+    n = len(kept)
+    assert len(one) == n - 2 and len(both) == (n - 2) + (n - 6)
+    # the stride-1 triplets come first, unchanged
+    for a, b in zip(one.triplets, both.triplets, strict=False):
+        assert a.distances_m == b.distances_m
+    # stride 3: frames k-3, k, k+3 of the kept ones; distances summed over the three steps
+    for j, triplet in enumerate(both.triplets[n - 2 :]):
+        k = j + 3
+        for image, expected in zip(triplet.frames, (k - 3, k, k + 3), strict=True):
+            np.testing.assert_array_equal(np.asarray(image.image), images[expected])
+        before, after = triplet.distances_m
+        assert before == pytest.approx(sum(distances[k - 2 : k + 1]))
+        assert after == pytest.approx(sum(distances[k + 1 : k + 4]))
+    with pytest.raises(ValueError, match="strides"):
+        TripletDataset([sequence], 32, 96, strides=(0,))

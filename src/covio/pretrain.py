@@ -111,6 +111,12 @@ class PretrainConfig:
             stage, e.g. at a higher resolution (the networks are fully convolutional; its
             backbone and scales must match). ``initial_depth_m`` / ``initial_forward_m`` then do
             nothing (the heads are trained already).
+        strides: train on triplets of every ``s``-th kept frame for each ``s`` here
+            (``(1,)``: consecutive kept frames only, the paper's). Wider strides show PoseNet
+            larger motions between its two images, with the IMU distances summed for the
+            velocity loss: a network that outputs the mean speed whatever it sees (which a
+            short pretraining on one speed profile does) no longer fits the data. covio's
+            shipped model is trained with ``(1, 2, 3)``.
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -141,6 +147,7 @@ class PretrainConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     randomisation: str | None = None
     init_from: str | None = None
+    strides: tuple[int, ...] = (1,)
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
@@ -174,7 +181,7 @@ class PretrainConfig:
             if key in loss_data:
                 data.setdefault(key, loss_data.pop(key))
         loss = LossConfig.from_dict(loss_data)
-        for key in ("domains", "seeds", "scales"):
+        for key in ("domains", "seeds", "scales", "strides"):
             if key in data:
                 data[key] = tuple(data[key])
         return cls(**data, loss=loss)
@@ -192,7 +199,10 @@ class TripletDataset:
 
     Frames are kept when the IMU says they are ``min_distance_m`` from the previous kept frame
     (:func:`covio.data.gating.gate_sequence`); each run of three consecutive kept frames is a
-    triplet, with the carried-over distances. ``dataset[i]`` is a :class:`TripletBatch` of one.
+    triplet, with the carried-over distances. ``strides`` other than 1 add the triplets of
+    every ``s``-th kept frame, ``(k − s, k, k + s)``, their distances the sums of the ``s``
+    steps between (see :attr:`PretrainConfig.strides`). ``dataset[i]`` is a
+    :class:`TripletBatch` of one.
     """
 
     def __init__(
@@ -203,7 +213,10 @@ class TripletDataset:
         min_distance_m: float = 0.2,
         *,
         skip_bad_frames: bool = False,
+        strides: Sequence[int] = (1,),
     ) -> None:
+        if not strides or any(int(s) < 1 for s in strides):
+            raise ValueError(f"strides must be integers >= 1, got {list(strides)}")
         self.triplets: list[_Triplet] = []
         self.bad_frames: list[tuple[str, int, str]] = []
         for seq in sequences:
@@ -214,13 +227,16 @@ class TripletDataset:
                 for _, frame, distance in gate_sequence((f for _, f in frames), min_distance_m)
             ]
             self.bad_frames += [(seq.name, index, message) for index, message in skipped]
-            for k in range(1, len(kept) - 1):
-                self.triplets.append(
-                    _Triplet(
-                        (kept[k - 1][0], kept[k][0], kept[k + 1][0]),
-                        (kept[k][1], kept[k + 1][1]),
+            for stride in strides:
+                for k in range(stride, len(kept) - stride):
+                    before = sum(kept[j][1] for j in range(k - stride + 1, k + 1))
+                    after = sum(kept[j][1] for j in range(k + 1, k + stride + 1))
+                    self.triplets.append(
+                        _Triplet(
+                            (kept[k - stride][0], kept[k][0], kept[k + stride][0]),
+                            (before, after),
+                        )
                     )
-                )
         if not self.triplets:
             raise ValueError("no triplets: sequences too short or the vehicle did not move")
         self.height, self.width = height, width
@@ -428,6 +444,7 @@ def pretrain(
             config.width,
             config.min_distance_m,
             skip_bad_frames=skip_bad_frames,
+            strides=config.strides,
         )
         params = [p for p in nets.parameters() if p.requires_grad]
         optimizer = torch.optim.Adam(params, lr=config.learning_rate)

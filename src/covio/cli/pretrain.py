@@ -107,6 +107,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="start from this checkpoint's weights (a covio checkpoint, .covz or 'shipped'; "
         "same backbone and scales, any resolution): a fine-tuning stage",
     )
+    parser.add_argument(
+        "--strides",
+        type=int,
+        nargs="+",
+        default=list(d.strides),
+        metavar="S",
+        help="triplets of every S-th kept frame for each S (default: 1, the paper's; the "
+        "shipped model: 1 2 3, so that PoseNet sees and must measure larger motions)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
     add_progress_option(parser)
@@ -175,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
         loss=LossConfig(),
         randomisation=None if args.randomise == "none" else args.randomise,
         init_from=args.init_from,
+        strides=tuple(args.strides),
     )
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
