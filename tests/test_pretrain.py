@@ -54,6 +54,18 @@ def test_pose_errors_by_hand() -> None:
     e = pose_errors(pred, gt)
     assert e["translation_m"] == pytest.approx(0.25)
     assert e["rotation_deg"] == pytest.approx(torch.rad2deg(torch.tensor(0.1)).item() / 2, rel=1e-4)
+    assert np.isnan(e["translation_norm_corr"])  # the ground truth does not move: undefined
+    # Translation norms: a prediction at twice the true motion correlates exactly; one speed
+    # for every pair does not correlate at all (NaN); an anti-correlated one gives -1.
+    gt = torch.eye(4, dtype=torch.float64)[None].repeat(4, 1, 1)
+    gt[:, 2, 3] = torch.tensor([0.5, 1.0, 1.5, 3.0])
+    twice, constant, reversed_ = gt.clone(), gt.clone(), gt.clone()
+    twice[:, 2, 3] *= 2
+    constant[:, 2, 3] = 1.2
+    reversed_[:, 2, 3] = 4.0 - gt[:, 2, 3]
+    assert pose_errors(twice, gt)["translation_norm_corr"] == pytest.approx(1.0)
+    assert np.isnan(pose_errors(constant, gt)["translation_norm_corr"])
+    assert pose_errors(reversed_, gt)["translation_norm_corr"] == pytest.approx(-1.0)
 
 
 def _weights(nets: torch.nn.Module) -> dict[str, torch.Tensor]:
@@ -175,6 +187,9 @@ def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> 
         assert trained["abs_rel_median"] < 0.8 * before["abs_rel_median"]
         assert trained["pose_translation_m"] < 0.5 * before["pose_translation_m"]
     assert trained["delta_1_25_median"] > default_init["delta_1_25_median"]
+    # The motion diagnostics are reported (what they are worth: benchmarks/posenet_motion.py).
+    assert np.isfinite(trained["pose_still_translation_m"])
+    assert -1 <= trained["pose_translation_norm_corr"] <= 1
 
 
 def test_triplet_dataset_skips_undecodable_frames_when_asked(tmp_path) -> None:

@@ -730,15 +730,23 @@ def pose_errors(pred_T: Tensor, gt_T: Tensor) -> dict[str, float]:
         pred_T, gt_T: ``(N, 4, 4)`` relative poses of consecutive frames (same convention).
 
     Returns:
-        ``{"translation_m", "rotation_deg"}``: mean ‖t_pred − t_gt‖ and mean rotation angle of
-        ``R_predᵀ R_gt`` (no scale alignment: the velocity loss makes the scale metric).
+        ``{"translation_m", "rotation_deg", "translation_norm_corr"}``: mean ‖t_pred − t_gt‖,
+        mean rotation angle of ``R_predᵀ R_gt`` (no scale alignment: the velocity loss makes
+        the scale metric), and the Pearson correlation of ‖t_pred‖ with ‖t_gt‖ over the pairs
+        (NaN when either is constant): near 0 for a PoseNet that outputs one speed whatever it
+        sees, 1 for one that measures the motion up to a gain.
     """
     dt = (pred_T[:, :3, 3] - gt_T[:, :3, 3]).norm(dim=1)
     R = pred_T[:, :3, :3].transpose(1, 2) @ gt_T[:, :3, :3]
     cos = ((R.diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2).clamp(-1, 1)
+    norms = torch.stack([pred_T[:, :3, 3].norm(dim=1), gt_T[:, :3, 3].norm(dim=1)]).double()
+    centred = norms - norms.mean(dim=1, keepdim=True)
+    spread = centred.norm(dim=1)
+    corr = (centred[0] @ centred[1]) / (spread[0] * spread[1]) if bool((spread > 0).all()) else None
     return {
         "translation_m": dt.mean().item(),
         "rotation_deg": torch.rad2deg(torch.arccos(cos)).mean().item(),
+        "translation_norm_corr": float("nan") if corr is None else corr.item(),
     }
 
 
@@ -753,8 +761,10 @@ def evaluate(
     """Depth metrics (with and without median scaling), pose errors and the photometric loss of
     ``nets`` on a triplet data set with ground truth (eval mode, no augmentation).
 
-    Pose: PoseNet on each (centre, next) pair against the ground truth ``T_next_centre``. The
-    loss (default settings unless ``loss_config``) uses the networks' scales and depth range.
+    Pose: PoseNet on each (centre, next) pair against the ground truth ``T_next_centre``
+    (:func:`pose_errors`), and ``pose_still_translation_m``: the mean ‖t‖ PoseNet gives a frame
+    paired with itself (0 for a network that measures motion). The loss (default settings
+    unless ``loss_config``) uses the networks' scales and depth range.
     """
     loss_config = loss_config or LossConfig()
     was_training = nets.training
@@ -762,7 +772,7 @@ def evaluate(
     device = next(nets.parameters()).device
     forward = TripletForward(nets)
     n = len(dataset) if max_triplets is None else min(len(dataset), max_triplets)
-    preds, gts, pose_pred, pose_gt, photometric = [], [], [], [], []
+    preds, gts, pose_pred, pose_gt, photometric, still = [], [], [], [], [], []
     generator = torch.Generator().manual_seed(0)
     for start in range(0, n, batch_size):
         batch = dataset.batch(range(start, min(n, start + batch_size))).to(device)
@@ -777,6 +787,8 @@ def evaluate(
             generator=generator,
         )
         photometric.append(terms.photometric.cpu())
+        centre = batch.images[:, 1]
+        still.append(nets.pose(centre, centre)[1].float().norm(dim=1).cpu())
         if batch.depth_m is not None:
             preds.append(nets.depth(disps[0]).cpu())
             gts.append(batch.depth_m.cpu())
@@ -787,7 +799,10 @@ def evaluate(
                 pose_vector_to_matrix(axis_angle[:, 1], translation[:, 1]).double().cpu()
             )
     nets.train(was_training)
-    out = {"photometric": torch.cat(photometric).mean().item()}
+    out = {
+        "photometric": torch.cat(photometric).mean().item(),
+        "pose_still_translation_m": torch.cat(still).mean().item(),
+    }
     if preds:
         pred, gt = torch.cat(preds), torch.cat(gts)
         for k, v in depth_metrics(pred, gt, median_scaling=True).items():
