@@ -36,7 +36,7 @@ import torch
 
 from covio.io import atomic_write_bytes
 from covio.models.bundle import ModelConfig, Networks
-from covio.models.checkpoint import load_checkpoint, networks_from_state_dicts
+from covio.models.checkpoint import SHIPPED_NAME, load_checkpoint, networks_from_state_dicts
 
 __all__ = ["SHIPPED", "load_covz", "load_shipped", "save_covz", "shipped_metadata"]
 
@@ -158,6 +158,10 @@ def _main(argv: list[str]) -> int:
     nets = load_checkpoint(checkpoint)
     meta_file = checkpoint / "covio.json"
     metadata = json.loads(meta_file.read_text()).get("metadata", {}) if meta_file.is_file() else {}
+    init_from = metadata.get("pretrain", {}).get("init_from")
+    if init_from == SHIPPED_NAME:
+        # "shipped" names whatever ships now: keep the recipe of the model it meant.
+        metadata["init_from_model"] = {"file": SHIPPED, "metadata": shipped_metadata()}
     path = save_covz(nets, argv[2], {"source_checkpoint": str(checkpoint), **metadata})
     print(f"{path}: {path.stat().st_size / 1e6:.1f} MB")
     return 0
