@@ -114,9 +114,11 @@ class PretrainConfig:
         strides: train on triplets of every ``s``-th kept frame for each ``s`` here
             (``(1,)``: consecutive kept frames only, the paper's). Wider strides show PoseNet
             larger motions between its two images, with the IMU distances summed for the
-            velocity loss: a network that outputs the mean speed whatever it sees (which a
-            short pretraining on one speed profile does) no longer fits the data. covio's
-            shipped model is trained with ``(1, 2, 3)``.
+            velocity loss: a network that outputs the mean speed whatever it sees (what the
+            shipped model's PoseNet does, see ``benchmarks/posenet_motion.py``) fits them
+            worse. Measured: 400 steps with ``(1, 2, 3)`` from the shipped model did not make
+            its PoseNet respond to motion (correlation of ‖t‖ with the truth 0.11); the
+            option is there for longer runs.
     """
 
     domains: tuple[str, ...] = ("sunny_city",)

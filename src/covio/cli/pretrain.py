@@ -113,8 +113,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         nargs="+",
         default=list(d.strides),
         metavar="S",
-        help="triplets of every S-th kept frame for each S (default: 1, the paper's; the "
-        "shipped model: 1 2 3, so that PoseNet sees and must measure larger motions)",
+        help="triplets of every S-th kept frame for each S (default: 1, the paper's; e.g. "
+        "1 2 3 shows PoseNet larger motions, IMU distances summed)",
     )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
