@@ -11,9 +11,13 @@ Depth: the view runs its own copy of DepthNet on the CPU (the frozen encoder cop
 decoder's weights refreshed from the run every ``depth_refresh_every`` depth passes: the
 synchronous learner's networks, or the asynchronous run's latest published decoder). The pass
 keeps to ``depth_budget`` of the wall time (after a pass of ``d`` seconds the next waits
-``d / depth_budget − d``): at the default 5 % the synchronous learner (≈0.5 s/frame at 192×64)
-gets a depth image every frame, the 10 Hz asynchronous run about every sixth frame, so the
-view does not take the CPU the predictor and the learner need. A refresh may land
+``d / depth_budget − d``): at the default 2 % (a 43 ms pass at 192×64 is followed by ~2 s
+without one) the synchronous learner (≈1 s/frame at 192×64, one thread) gets a depth image
+about every other frame, the 10 Hz asynchronous run about every twentieth, so the view does
+not take the CPU (and the interpreter lock) the predictor and the learner need: at 5 % the
+learner measured 3–5 % slower with a client or an MCAP file (``benchmarks/viewer_overhead.py``).
+With nobody watching (no MCAP file, no client subscribed to the depth topic) there is no
+depth pass at all. A refresh may land
 between two of the learner's parameter updates (it is only looked at); the run's own networks
 are never written.
 
@@ -172,7 +176,7 @@ class LiveView:
         host: str = "127.0.0.1",
         queue_size: int = 16,
         depth_every: int = 1,
-        depth_budget: float | None = 0.05,
+        depth_budget: float | None = 0.02,
         depth_refresh_every: int = 10,
         message_backlog_size: int = 256,
     ) -> None:
