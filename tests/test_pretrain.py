@@ -169,7 +169,7 @@ def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> 
 
     torch.set_num_threads(2)
     config = PretrainConfig(
-        frames=100, height=64, width=128, epochs=6, batch_size=4, max_steps_per_epoch=25, seed=0
+        frames=100, height=64, width=128, epochs=4, batch_size=4, max_steps_per_epoch=25, seed=0
     )
     held_out = TripletDataset(
         [synth.SyntheticSequence("sunny_city", frames=30, height=64, width=128, seed=1000)],
