@@ -158,7 +158,7 @@ def test_initialised_heads_start_at_the_prior() -> None:
 
 @pytest.mark.slow
 def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> None:
-    """Pretraining on sunny_city for ~150 steps beats the untrained networks on held-out frames.
+    """Pretraining on sunny_city for 100 steps beats the untrained networks on held-out frames.
 
     Compared with the same networks before training (covio's head initialisation) and with
     PyTorch's default initialisation (the reference's): lower photometric loss, lower depth
