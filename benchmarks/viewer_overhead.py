@@ -12,8 +12,9 @@ one torch thread:
   overhead is the median of these paired ratios over the repeats; the poses of every run are
   compared with the first (they must be identical);
 * asynchronous run (``covio run --async``, :class:`covio.runs.RealtimeRun` at 10 Hz): the
-  predictor's latency p50 / p95 and the learner's adapted fraction without and with a viewer
-  (no client), paired the same way;
+  predictor's latency p50 / p95 and the learner's adapted fraction without a viewer, with a
+  viewer and no client, and with a viewer recording MCAP (every message built, the depth pass
+  at its budget), paired the same way;
 * the run thread's cost of one ``on_frame`` call, the view thread's own time per frame, and
   the host's steal time over the benchmark (``top``'s ``st``: how quiet the machine was).
 
@@ -90,6 +91,7 @@ def stalled_client(port: int) -> socket.socket:
 
 
 CONDITIONS = ("no_client", "stalled", "mcap")
+ASYNC_CONDITIONS = ("viewer", "mcap")  # viewer: no client
 
 
 def _cpu_times() -> list[int]:
@@ -175,13 +177,19 @@ def main() -> None:
 
         asynchronous: dict[str, dict[str, list[float]]] = {
             k: {"latency_p50_s": [], "latency_p95_s": [], "learner_adapted_fraction": []}
-            for k in ("none", "viewer")
+            for k in ("none", *ASYNC_CONDITIONS)
         }
         async_spec = f"synth:sunny_city:frames={args.async_frames}"
-        async_schedule = [c for _ in range(args.repeats) for c in ("none", "viewer")] + ["none"]
+        async_schedule = [
+            c for _ in range(args.repeats) for pair in ASYNC_CONDITIONS for c in ("none", pair)
+        ] + ["none"]
         p50: list[float] = []
         for repeat, condition in enumerate(async_schedule):
-            async_view = LiveView(port=0) if condition == "viewer" else None
+            async_view = None
+            if condition == "viewer":
+                async_view = LiveView(port=0)
+            elif condition == "mcap":
+                async_view = LiveView(port=None, mcap_path=Path(tmp) / f"async{repeat}.mcap")
             metrics: dict[str, Any] = {}
 
             def keep(_folder: str, m: dict[str, Any], out: dict[str, Any] = metrics) -> None:
@@ -210,11 +218,14 @@ def main() -> None:
                 f"{metrics['learner_adapted_fraction']:.2f}",
                 flush=True,
             )
-        async_paired = [
-            100.0 * (p50[k] / (0.5 * (p50[k - 1] + p50[k + 1])) - 1.0)
-            for k, c in enumerate(async_schedule)
-            if c == "viewer"
-        ]
+        async_paired: dict[str, list[float]] = {
+            condition: [
+                100.0 * (p50[k] / (0.5 * (p50[k - 1] + p50[k + 1])) - 1.0)
+                for k, c in enumerate(async_schedule)
+                if c == condition
+            ]
+            for condition in ASYNC_CONDITIONS
+        }
     steal_percent = _steal_percent(steal_before, _cpu_times())
 
     def summary(values: list[float]) -> dict[str, float]:
@@ -245,7 +256,9 @@ def main() -> None:
         "host_steal_percent": steal_percent,
         "sync_poses_identical": identical,
         "async": {k: {m: summary(v) for m, v in per.items()} for k, per in asynchronous.items()},
-        "async_latency_p50_overhead_percent": float(np.median(async_paired)),
+        "async_latency_p50_overhead_percent": {
+            k: float(np.median(v)) for k, v in async_paired.items()
+        },
         "async_latency_p50_overhead_percent_per_repeat": async_paired,
         "on_frame_call_s": on_frame_s,
         "view_thread_seconds_per_frame": float(np.median(view_busy)) if view_busy else None,
