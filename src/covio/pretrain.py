@@ -116,9 +116,10 @@ class PretrainConfig:
             larger motions between its two images, with the IMU distances summed for the
             velocity loss: a network that outputs the mean speed whatever it sees (what the
             shipped model's PoseNet does, see ``benchmarks/posenet_motion.py``) fits them
-            worse. Measured: 400 steps with ``(1, 2, 3)`` from the shipped model did not make
-            its PoseNet respond to motion (correlation of ‖t‖ with the truth 0.11); the
-            option is there for longer runs.
+            worse. Measured from the shipped model with ``(1, 2, 3)``: after 400 steps at
+            320×96 its PoseNet did not yet respond to motion (correlation of ‖t‖ with the
+            truth 0.11); after 2000 steps at 192×64 it began to (0.49 on sunny_city, 0.21 on
+            the KITTI excerpt).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
