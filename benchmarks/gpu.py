@@ -96,6 +96,7 @@ def pretrain_seconds(h: int, w: int, precision: str, device: torch.device, tmp: 
         epochs=1,
         batch_size=8,
         max_steps_per_epoch=6,
+        pose_warmup_steps=0,  # s/iteration of the joint steps
         precision=precision,  # type: ignore[arg-type]
     )
     stamps: list[float] = []

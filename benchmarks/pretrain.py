@@ -55,6 +55,7 @@ def main() -> int:
         width=width,
         epochs=epochs,
         lr_step_epochs=10**6,  # a fixed budget: no decay
+        pose_warmup_steps=0,  # the joint steps alone
         batch_size=args.batch_size,
         max_steps_per_epoch=math.ceil(args.steps / epochs),
         learning_rate=args.lr,

@@ -142,7 +142,13 @@ def test_pretraining_step_in_bf16(tmp_path: Path) -> None:
     from covio.pretrain import PretrainConfig, pretrain
 
     config = PretrainConfig(
-        frames=10, height=64, width=128, epochs=1, batch_size=2, max_steps_per_epoch=2
+        frames=10,
+        height=64,
+        width=128,
+        epochs=1,
+        batch_size=2,
+        max_steps_per_epoch=2,
+        pose_warmup_steps=0,
     )
     losses = {}
     for precision in ("fp32", "bf16"):

@@ -30,6 +30,7 @@ TINY = PretrainConfig(
     batch_size=2,
     max_steps_per_epoch=2,
     flip_probability=0.5,
+    pose_warmup_steps=0,
 )
 
 
@@ -104,7 +105,7 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path: Path) -> Non
         from covio.pretrain import PretrainConfig, pretrain
         torch.set_num_threads(1)
         config = PretrainConfig(frames=14, height=64, width=128, epochs=1, batch_size=1,
-                                max_steps_per_epoch=2)
+                                max_steps_per_epoch=2, pose_warmup_steps=0)
         nets = pretrain(config, {str(tmp_path / "run")!r}, progress=False)
         torch.save(nets.state_dict(), {str(tmp_path)!r} + f"/rank{{os.environ['RANK']}}.pt")
     """)
@@ -169,7 +170,14 @@ def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> 
 
     torch.set_num_threads(2)
     config = PretrainConfig(
-        frames=100, height=64, width=128, epochs=4, batch_size=4, max_steps_per_epoch=25, seed=0
+        frames=100,
+        height=64,
+        width=128,
+        epochs=4,
+        batch_size=4,
+        max_steps_per_epoch=25,
+        seed=0,
+        pose_warmup_steps=0,  # the paper's schedule
     )
     held_out = TripletDataset(
         [synth.SyntheticSequence("sunny_city", frames=30, height=64, width=128, seed=1000)],
@@ -303,3 +311,60 @@ def test_strided_triplets_are_every_sth_kept_frame_with_summed_distances() -> No
         assert after == pytest.approx(sum(distances[k + 1 : k + 4]))
     with pytest.raises(ValueError, match="strides"):
         TripletDataset([sequence], 32, 96, strides=(0,))
+
+
+def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    import csv
+
+    from covio.models.bundle import ModelConfig, Networks
+    from covio.pretrain import TripletDataset, pose_warmup
+    from covio.synth import SyntheticSequence
+
+    sequence = SyntheticSequence("sunny_city", frames=10, height=64, width=64, seed=2)
+    dataset = TripletDataset([sequence], 64, 64, strides=(1, 2))
+    config = dataclasses.replace(
+        TINY, height=64, width=64, pose_warmup_steps=40, learning_rate=1e-3, jitter_probability=0
+    )
+
+    def warmed() -> tuple[Networks, Networks, list[dict[str, float]]]:
+        torch.manual_seed(1)
+        nets = Networks(ModelConfig(height=64, width=64))
+        nets.initialise_heads()
+        before = Networks(ModelConfig(height=64, width=64))
+        before.load_state_dict(nets.state_dict())
+        rows = pose_warmup(
+            nets, dataset, config, torch.Generator().manual_seed(0), torch.device("cpu")
+        )
+        return before, nets, rows
+
+    before, nets, rows = warmed()
+    assert [r["step"] for r in rows] == list(range(1, 41))
+    first = np.mean([r["velocity"] for r in rows[:5]])
+    last = np.mean([r["velocity"] for r in rows[-5:]])
+    assert last < 0.9 * first, (first, last)
+    # The loss it reports is |‖t‖ − d| over the two pairs and the still pair, recomputed here.
+    nets.eval()
+    triplet = dataset.batch([0])
+    images = triplet.network_images
+    with torch.no_grad():
+        _, t_prev = nets.pose(images[:, 0], images[:, 1])
+        _, t_still = nets.pose(images[:, 1], images[:, 1])
+    assert float(t_still.norm()) < float(t_prev.norm())  # a frame with itself: less motion
+    state, start = nets.state_dict(), before.state_dict()
+    for key in start:
+        changed = not torch.equal(state[key], start[key])
+        if key.startswith(("depth_encoder.", "depth_decoder.")):
+            assert not changed, key  # DepthNet is not touched
+    assert any(not torch.equal(state[k], start[k]) for k in start if k.startswith("pose_"))
+    # Deterministic: the same seed gives the same weights and log.
+    _, again, rows_again = warmed()
+    assert [r["velocity"] for r in rows] == [r["velocity"] for r in rows_again]
+    for key, value in nets.state_dict().items():
+        assert torch.equal(again.state_dict()[key], value), key
+    # Through pretrain(): before the first epoch, logged in pose_warmup.csv.
+    run = dataclasses.replace(TINY, pose_warmup_steps=3)
+    pretrain(run, tmp_path / "run", progress=False)
+    with open(tmp_path / "run" / "pose_warmup.csv") as f:
+        logged = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in logged] == [1, 2, 3]

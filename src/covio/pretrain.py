@@ -50,7 +50,7 @@ from covio.data.iterate import iter_frames
 from covio.data.resize import resize_frame
 from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write_bytes, atomic_write_text
-from covio.losses import LossConfig, LossTerms, self_supervised_loss
+from covio.losses import LossConfig, LossTerms, self_supervised_loss, velocity_loss
 from covio.models.bundle import ModelConfig, Networks
 from covio.models.checkpoint import load_checkpoint, save_checkpoint
 
@@ -120,6 +120,15 @@ class PretrainConfig:
             320×96 its PoseNet did not yet respond to motion (correlation of ‖t‖ with the
             truth 0.11); after 2000 steps at 192×64 it began to (0.49 on sunny_city, 0.21 on
             the KITTI excerpt).
+        pose_warmup_steps: before the first epoch, this many steps of PoseNet alone on the
+            velocity loss (the IMU distances, no images compared; :func:`pose_warmup`); default
+            500, covio's; ``0``: none, the paper's schedule. The joint loss has a poor optimum in which
+            PoseNet outputs the mean speed whatever it sees and DepthNet scales each image's
+            depth to match (photometrically consistent; the velocity loss pays only the speed
+            spread): the shipped model is in it. Measured from the shipped model at 192×64
+            (``benchmarks/posenet_motion.py``, correlation of ‖t‖ with the truth on held-out
+            sequences): 300 joint steps leave it there (0.04–0.14), 100 velocity-only steps
+            take PoseNet out of it (0.55–0.82).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -151,6 +160,7 @@ class PretrainConfig:
     randomisation: str | None = None
     init_from: str | None = None
     strides: tuple[int, ...] = (1,)
+    pose_warmup_steps: int = 500
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
@@ -483,6 +493,12 @@ def pretrain(
             atomic_write_text(run_dir / "config.json", json.dumps(config.to_dict(), indent=2))
         if rank == 0:
             _trim_log(run_dir / "log.csv", start_epoch)
+        if start_epoch == 0 and config.pose_warmup_steps > 0:
+            rows = pose_warmup(
+                nets, dataset, config, generator, device, progress=progress and rank == 0
+            )
+            if rank == 0:
+                _write_csv(run_dir / "pose_warmup.csv", rows, ["step", "velocity", "seconds"])
         model: nn.Module = TripletForward(nets)
         if world > 1:
             model = nn.parallel.DistributedDataParallel(
@@ -558,6 +574,66 @@ def _gather_rng(generator: torch.Generator, world: int) -> list[dict[str, Any]]:
     gathered: list[Any] = [None] * world
     dist.all_gather_object(gathered, mine)
     return gathered
+
+
+def pose_warmup(
+    nets: Networks,
+    dataset: TripletDataset,
+    config: PretrainConfig,
+    generator: torch.Generator,
+    device: torch.device,
+    *,
+    progress: bool = False,
+) -> list[dict[str, float]]:
+    """``config.pose_warmup_steps`` steps of PoseNet alone on the velocity loss; returns the log.
+
+    Each step draws ``batch_size`` triplets (uniformly, from ``generator``), augments them as
+    the joint training does, and fits ‖t‖ of PoseNet to the IMU distances of the pairs
+    (previous, centre) and (centre, next) and to 0 for the centre frame with itself (a vehicle
+    standing still: the same supervision, the speed the IMU reports). Its own Adam at
+    ``config.learning_rate`` (the joint training's optimiser starts afterwards, untouched);
+    DepthNet is not used. Under DistributedDataParallel each rank warms up the same way
+    (same seed, same draws), so the ranks stay identical without syncing.
+    """
+    from tqdm import tqdm
+
+    params = [
+        p
+        for p in list(nets.pose_encoder.parameters()) + list(nets.pose_decoder.parameters())
+        if p.requires_grad
+    ]
+    optimizer = torch.optim.Adam(params, lr=config.learning_rate)
+    draws = torch.Generator().manual_seed(config.seed * 7919 + 1)
+    nets.train()
+    rows = []
+    for step in tqdm(range(config.pose_warmup_steps), desc="pose warm-up", disable=not progress):
+        t0 = time.perf_counter()
+        indices = torch.randint(0, len(dataset), (config.batch_size,), generator=draws).tolist()
+        batch = _augment(dataset.batch(indices), config, generator).to(device)
+        images = batch.network_images
+        first = torch.cat([images[:, 0], images[:, 1], images[:, 1]], 0)
+        second = torch.cat([images[:, 1], images[:, 2], images[:, 1]], 0)
+        with autocast(config.precision, device):
+            _, translation = nets.pose(first, second)
+        b = images.shape[0]
+        translation = translation.float().reshape(3, b, 3).transpose(0, 1)  # (B, 3 pairs, 3)
+        distances = torch.cat([batch.distances_m, torch.zeros_like(batch.distances_m[:, :1])], 1)
+        loss = velocity_loss(translation, distances).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        rows.append(
+            {"step": step + 1, "velocity": loss.item(), "seconds": time.perf_counter() - t0}
+        )
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str]) -> None:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(path, text.getvalue())
 
 
 def _train_epoch(

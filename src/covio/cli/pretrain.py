@@ -116,6 +116,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="triplets of every S-th kept frame for each S (default: 1, the paper's; e.g. "
         "1 2 3 shows PoseNet larger motions, IMU distances summed)",
     )
+    parser.add_argument(
+        "--pose-warmup-steps",
+        type=int,
+        default=d.pose_warmup_steps,
+        metavar="N",
+        help="before the first epoch, N steps of PoseNet alone on the velocity loss (IMU "
+        "distances; default %(default)s; 0: none, the paper's schedule): keeps PoseNet from "
+        "outputting the mean speed whatever it sees (see covio.pretrain)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
     add_progress_option(parser)
@@ -185,6 +194,7 @@ def run(args: argparse.Namespace) -> int:
         randomisation=None if args.randomise == "none" else args.randomise,
         init_from=args.init_from,
         strides=tuple(args.strides),
+        pose_warmup_steps=args.pose_warmup_steps,
     )
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
