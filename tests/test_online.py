@@ -402,7 +402,12 @@ def test_shipped_model_is_small_and_loads():
     assert size <= 50 * 1024**2
     nets = load_shipped()
     assert (nets.config.height, nets.config.width) == (64, 192)
-    assert shipped_metadata()["pretrain"]["domains"] == ["sunny_city"]
+    metadata = shipped_metadata()
+    assert metadata["pretrain"]["domains"] == ["sunny_city", "desert_road"]
+    assert metadata["pretrain"]["pose_warmup_steps"] == 1000
+    # fine-tuned from the previous shipped model, whose recipe the file keeps
+    assert metadata["init_from_model"]["file"] == "demo_sunny_city_192x64.covz"
+    assert metadata["init_from_model"]["metadata"]["pretrain"]["domains"] == ["sunny_city"]
 
 
 @pytest.mark.slow

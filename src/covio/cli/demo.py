@@ -1,7 +1,8 @@
 """``covio demo``: the shipped source model on two other synthetic domains, in sequence,
 without and with online adaptation.
 
-The model shipped with covio (:mod:`covio.pretrained`, pretrained on ``sunny_city`` at 192×64)
+The model shipped with covio (:mod:`covio.pretrained`, pretrained on ``sunny_city`` and
+``desert_road`` at 192×64)
 runs on two target domains one after the other (default ``night_city`` then ``forest_road``,
 80 frames each at 10 Hz, rendered at 192×64), three times: only-source (no adaptation),
 no-replay (online adaptation of the current frame, b = 1, c = 5) and covio (with the diversity

@@ -1,17 +1,30 @@
 """The model that ships with covio, and the compact file format that holds it.
 
-``demo_sunny_city_192x64.covz``: DepthNet + PoseNet (ResNet-18) pretrained with ``covio
-pretrain`` on the synthetic ``sunny_city`` domain at 192×64. It was made by::
+``sunny_desert_192x64.covz``: DepthNet + PoseNet (ResNet-18) pretrained with ``covio pretrain``
+on the synthetic ``sunny_city`` and ``desert_road`` domains at 192×64, in two stages. The
+first is the previous shipped model (``demo_sunny_city_192x64.covz``: 1240 steps of the
+paper's recipe on ``sunny_city``, from covio's head initialisation, no ImageNet weights)::
 
     OMP_NUM_THREADS=2 covio pretrain --out outputs/pretrain_demo2 --domains sunny_city \\
         --frames 200 --seeds 0 1 2 --height 64 --width 192 --epochs 10 --lr 1e-4 --lr-step 8 \\
         --batch-size 4 --seed 0
-    python -m covio.pretrained pack outputs/pretrain_demo2/checkpoints/epoch_010 \\
-        src/covio/pretrained/demo_sunny_city_192x64.covz
 
-(The pretraining configuration is also in the file's metadata, see :func:`shipped_metadata`.)
-1240 steps of the paper's recipe from covio's head initialisation
-(:meth:`covio.models.bundle.Networks.initialise_heads`), no ImageNet weights.
+the second fine-tunes it (1000 PoseNet warm-up steps on the velocity loss, then 8000 joint
+steps on six sequences of each domain with full domain randomisation and triplets of strides
+1, 2, 3; bfloat16, compiled loss; 73 minutes on this 2-core machine)::
+
+    covio pretrain --init-from outputs/pretrain_demo2/checkpoints/epoch_010 \\
+        --domains sunny_city desert_road --seeds 0 1 2 3 4 5 \\
+        --frames 140 --strides 1 2 3 --randomise full --precision bf16 --compile-loss \\
+        --height 64 --width 192 --pose-warmup-steps 1000 --epochs 8 \\
+        --max-steps-per-epoch 1000 --lr-step-epochs 6 --out outputs/pretrain_sunny_desert
+    python -m covio.pretrained pack outputs/pretrain_sunny_desert/checkpoints/epoch_008 \\
+        src/covio/pretrained/sunny_desert_192x64.covz
+
+(the run itself said ``--init-from shipped`` while the first stage was the shipped model).
+Both stages' configurations are in the file's metadata (:func:`shipped_metadata`; the first
+under ``init_from_model``). ``night_city``, ``forest_road`` and ``snowy_road`` (the demo's and
+the experiments' targets) are not in the source set.
 
 The ``.covz`` format: the four state dicts in float16, each tensor's bytes split into their
 high and low byte planes (the high bytes — sign, exponent, top mantissa bits — compress well),
@@ -40,7 +53,7 @@ from covio.models.checkpoint import SHIPPED_NAME, load_checkpoint, networks_from
 
 __all__ = ["SHIPPED", "load_covz", "load_shipped", "save_covz", "shipped_metadata"]
 
-SHIPPED = "demo_sunny_city_192x64.covz"
+SHIPPED = "sunny_desert_192x64.covz"
 MAGIC = b"COVZ1\n"
 
 

@@ -1,7 +1,7 @@
 # The paper's Table 2 on the synthetic world: a sequence of three target domains, learnt in
-# order from the shipped sunny_city model; only-source vs no-replay vs CoVIO. Columns: each
-# domain's error while learning it (online), the earlier domains' error after the last one
-# (the final model, frozen), AQ and RQ.
+# order from the shipped model (sunny_city + desert_road); only-source vs no-replay vs CoVIO.
+# Columns: each domain's error while learning it (online), the earlier domains' error after the
+# last one (the final model, frozen), AQ and RQ.
 name: continual
 description: three synthetic target domains in sequence, 60 frames each at 10 Hz, 192x64
 table: continual

@@ -1,6 +1,6 @@
-# The paper's Table 1 on the synthetic world: from the shipped sunny_city model, adapt online on
-# each target in order and, before and after each step, evaluate the model frozen on every
-# target; forward and backward transfer.
+# The paper's Table 1 on the synthetic world: from the shipped model (sunny_city + desert_road),
+# adapt online on each target in order and, before and after each step, evaluate the model
+# frozen on every target; forward and backward transfer.
 name: transfer
 description: transfer matrix over three synthetic target domains, 60 frames each, 192x64
 table: transfer
