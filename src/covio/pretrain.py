@@ -121,14 +121,15 @@ class PretrainConfig:
             truth 0.11); after 2000 steps at 192×64 it began to (0.49 on sunny_city, 0.21 on
             the KITTI excerpt).
         pose_warmup_steps: before the first epoch, this many steps of PoseNet alone on the
-            velocity loss (the IMU distances, no images compared; :func:`pose_warmup`); default
-            500, covio's; ``0``: none, the paper's schedule. The joint loss has a poor optimum in which
-            PoseNet outputs the mean speed whatever it sees and DepthNet scales each image's
-            depth to match (photometrically consistent; the velocity loss pays only the speed
-            spread): the shipped model is in it. Measured from the shipped model at 192×64
-            (``benchmarks/posenet_motion.py``, correlation of ‖t‖ with the truth on held-out
-            sequences): 300 joint steps leave it there (0.04–0.14), 100 velocity-only steps
-            take PoseNet out of it (0.55–0.82).
+            velocity loss (the IMU distances, no images compared; :func:`pose_warmup`);
+            default 500, covio's; ``0``: none, the paper's schedule. The joint loss has a poor
+            optimum in which PoseNet outputs the mean speed whatever it sees and DepthNet
+            scales each image's depth to match (photometrically consistent; the velocity loss
+            pays only the speed's spread): the previous shipped model sat in it. Measured from
+            that model at 192×64 (``benchmarks/posenet_motion.py``: correlation of ‖t‖ with
+            the truth on sunny_city / night_city / forest_road / the KITTI excerpt): 300 joint
+            steps left it there (0.39 / 0.08 / −0.14 / −0.01); 300 warm-up steps before the
+            same 300 joint steps took PoseNet out of it (0.67 / 0.51 / 0.71 / 0.83).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
