@@ -105,7 +105,7 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path: Path) -> Non
         from covio.pretrain import PretrainConfig, pretrain
         torch.set_num_threads(1)
         config = PretrainConfig(frames=14, height=64, width=128, epochs=1, batch_size=1,
-                                max_steps_per_epoch=2, pose_warmup_steps=0)
+                                max_steps_per_epoch=2, pose_warmup_steps=2)
         nets = pretrain(config, {str(tmp_path / "run")!r}, progress=False)
         torch.save(nets.state_dict(), {str(tmp_path)!r} + f"/rank{{os.environ['RANK']}}.pt")
     """)
@@ -133,6 +133,7 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path: Path) -> Non
     for key in a:
         assert torch.equal(a[key], b[key]), key
     assert (tmp_path / "run" / "checkpoints" / "epoch_001" / "covio.json").exists()
+    assert (tmp_path / "run" / "pose_warmup.csv").exists()  # warmed up before DDP wrapped
 
 
 def test_initialised_heads_start_at_the_prior() -> None:
@@ -324,10 +325,17 @@ def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_p
     sequence = SyntheticSequence("sunny_city", frames=10, height=64, width=64, seed=2)
     dataset = TripletDataset([sequence], 64, 64, strides=(1, 2))
     config = dataclasses.replace(
-        TINY, height=64, width=64, pose_warmup_steps=40, learning_rate=1e-3, jitter_probability=0
+        TINY,
+        height=64,
+        width=64,
+        pose_warmup_steps=40,
+        learning_rate=1e-3,
+        jitter_probability=0,
     )
 
-    def warmed() -> tuple[Networks, Networks, list[dict[str, float]]]:
+    def warmed(
+        config: PretrainConfig = config,
+    ) -> tuple[Networks, Networks, list[dict[str, float]]]:
         torch.manual_seed(1)
         nets = Networks(ModelConfig(height=64, width=64))
         nets.initialise_heads()
@@ -343,7 +351,6 @@ def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_p
     first = np.mean([r["velocity"] for r in rows[:5]])
     last = np.mean([r["velocity"] for r in rows[-5:]])
     assert last < 0.9 * first, (first, last)
-    # The loss it reports is |‖t‖ − d| over the two pairs and the still pair, recomputed here.
     nets.eval()
     triplet = dataset.batch([0])
     images = triplet.network_images
@@ -357,6 +364,22 @@ def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_p
         if key.startswith(("depth_encoder.", "depth_decoder.")):
             assert not changed, key  # DepthNet is not touched
     assert any(not torch.equal(state[k], start[k]) for k in start if k.startswith("pose_"))
+    # The first step's loss, recomputed from the starting weights: |‖t‖ − d| over the pairs
+    # (previous, centre) and (centre, next) at their IMU distances and (centre, centre) at 0.
+    # One step without augmentation (flip and jitter off), on the warm-up's own draws.
+    plain = dataclasses.replace(config, pose_warmup_steps=1, flip_probability=0)
+    initial, _, first_row = warmed(plain)
+    draws = torch.Generator().manual_seed(plain.seed * 7919 + 1)
+    picked = dataset.batch(torch.randint(0, len(dataset), (2,), generator=draws).tolist())
+    initial.train()
+    x = picked.images
+    with torch.no_grad():
+        _, t = initial.pose(
+            torch.cat([x[:, 0], x[:, 1], x[:, 1]]), torch.cat([x[:, 1], x[:, 2], x[:, 1]])
+        )
+    d = picked.distances_m
+    targets = torch.cat([d[:, 0], d[:, 1], torch.zeros(2)])
+    assert first_row[0]["velocity"] == pytest.approx(float((t.norm(dim=1) - targets).abs().mean()))
     # Deterministic: the same seed gives the same weights and log.
     _, again, rows_again = warmed()
     assert [r["velocity"] for r in rows] == [r["velocity"] for r in rows_again]

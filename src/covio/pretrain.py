@@ -499,7 +499,9 @@ def pretrain(
                 nets, dataset, config, generator, device, progress=progress and rank == 0
             )
             if rank == 0:
-                _write_csv(run_dir / "pose_warmup.csv", rows, ["step", "velocity", "seconds"])
+                atomic_write_text(
+                    run_dir / "pose_warmup.csv", _csv_text(rows, ["step", "velocity", "seconds"])
+                )
         model: nn.Module = TripletForward(nets)
         if world > 1:
             model = nn.parallel.DistributedDataParallel(
@@ -593,8 +595,10 @@ def pose_warmup(
     (previous, centre) and (centre, next) and to 0 for the centre frame with itself (a vehicle
     standing still: the same supervision, the speed the IMU reports). Its own Adam at
     ``config.learning_rate`` (the joint training's optimiser starts afterwards, untouched);
-    DepthNet is not used. Under DistributedDataParallel each rank warms up the same way
-    (same seed, same draws), so the ranks stay identical without syncing.
+    DepthNet is not used. Under DistributedDataParallel every rank warms up on the same
+    triplets (one draw seed) with its own augmentation, before the networks are wrapped: the
+    wrapping broadcasts rank 0's weights, so every rank starts the joint training from the
+    same ones.
     """
     from tqdm import tqdm
 
@@ -627,14 +631,6 @@ def pose_warmup(
             {"step": step + 1, "velocity": loss.item(), "seconds": time.perf_counter() - t0}
         )
     return rows
-
-
-def _write_csv(path: Path, rows: list[dict[str, Any]], fields: list[str]) -> None:
-    text = io.StringIO()
-    writer = csv.DictWriter(text, fieldnames=fields)
-    writer.writeheader()
-    writer.writerows(rows)
-    atomic_write_text(path, text.getvalue())
 
 
 def _train_epoch(
@@ -727,14 +723,18 @@ def _train_epoch(
     del nets
 
 
-def _append_log(path: Path, rows: list[dict[str, Any]]) -> None:
-    existing = path.read_text() if path.exists() else ""
+def _csv_text(rows: list[dict[str, Any]], fields: list[str], header: bool = True) -> str:
     out = io.StringIO()
-    writer = csv.DictWriter(out, LOG_FIELDS)
-    if not existing:
+    writer = csv.DictWriter(out, fields)
+    if header:
         writer.writeheader()
     writer.writerows(rows)
-    atomic_write_text(path, existing + out.getvalue())
+    return out.getvalue()
+
+
+def _append_log(path: Path, rows: list[dict[str, Any]]) -> None:
+    existing = path.read_text() if path.exists() else ""
+    atomic_write_text(path, existing + _csv_text(rows, LOG_FIELDS, header=not existing))
 
 
 def _trim_log(path: Path, epochs_done: int) -> None:

@@ -3,11 +3,12 @@
 ``sunny_desert_192x64.covz``: DepthNet + PoseNet (ResNet-18) pretrained with ``covio pretrain``
 on the synthetic ``sunny_city`` and ``desert_road`` domains at 192×64, in two stages. The
 first is the previous shipped model (``demo_sunny_city_192x64.covz``: 1240 steps of the
-paper's recipe on ``sunny_city``, from covio's head initialisation, no ImageNet weights)::
+paper's recipe on ``sunny_city``, from covio's head initialisation, no ImageNet weights; no
+PoseNet warm-up, which did not exist then)::
 
     OMP_NUM_THREADS=2 covio pretrain --out outputs/pretrain_demo2 --domains sunny_city \\
         --frames 200 --seeds 0 1 2 --height 64 --width 192 --epochs 10 --lr 1e-4 --lr-step 8 \\
-        --batch-size 4 --seed 0
+        --batch-size 4 --seed 0 --pose-warmup-steps 0
 
 the second fine-tunes it (1000 PoseNet warm-up steps on the velocity loss, then 8000 joint
 steps on six sequences of each domain with full domain randomisation and triplets of strides
