@@ -6,11 +6,17 @@ process so that its peak resident memory (ru_maxrss) is its own:
 
 * ``straightforward-fp32``: the reference implementation's workload (everything recomputed
   every cycle, the loss in its reference formulation, contiguous NCHW tensors, float32);
-* ``optimised-fp32-nchw``: the optimised learner without channels-last (shows that gain);
-* ``optimised-fp32``, ``optimised-bf16``: the optimised learner (channels-last) in float32 and
-  with bfloat16 autocast;
-* ``optimised-fp32-compiled``, ``optimised-bf16-compiled``: the same with the loss kernels
-  through ``torch.compile`` (the first frames, which compile, are not measured).
+* ``optimised-fp32``, ``optimised-bf16``: the optimised learner with its defaults (channels-last,
+  the native C loss kernel of :mod:`covio.native`, micro-batches of one sample on the CPU) in
+  float32 and with bfloat16 autocast;
+* ``optimised-fp32-nchw``: the same without channels-last (shows that gain);
+* ``optimised-fp32-whole-batch``, ``optimised-bf16-whole-batch``: the whole batch in one
+  forward/backward pass (``micro_batch_size=None``);
+* ``optimised-fp32-torch-loss``: whole batch, the loss's torch kernels (``native_loss=False``:
+  the previous default);
+* ``optimised-fp32-compiled``, ``optimised-bf16-compiled``: whole batch, the torch kernels
+  through ``torch.compile`` (the previous fastest; the first frames, which compile, are not
+  measured).
 
 Speed-ups are ratios of two modes measured in the same run. The replay buffer is filled
 first (θ > 1 admits every triplet), so every measured frame has b − 1 replay samples. Then the
@@ -40,16 +46,22 @@ RESULTS = Path(__file__).parent / "results" / "online.json"
 
 MODES = {
     "straightforward-fp32": {"straightforward": True, "channels_last": False},
-    "optimised-fp32-nchw": {"channels_last": False},
     "optimised-fp32": {},
     "optimised-bf16": {"precision": "bf16"},
-    "optimised-fp32-compiled": {"compile_loss": True},
-    "optimised-bf16-compiled": {"precision": "bf16", "compile_loss": True},
-    "optimised-fp32-micro1": {"micro_batch_size": 1},
-    "optimised-bf16-compiled-micro1": {
-        "precision": "bf16",
+    "optimised-fp32-nchw": {"channels_last": False},
+    "optimised-fp32-whole-batch": {"micro_batch_size": None},
+    "optimised-bf16-whole-batch": {"precision": "bf16", "micro_batch_size": None},
+    "optimised-fp32-torch-loss": {"native_loss": False, "micro_batch_size": None},
+    "optimised-fp32-compiled": {
+        "native_loss": False,
         "compile_loss": True,
-        "micro_batch_size": 1,
+        "micro_batch_size": None,
+    },
+    "optimised-bf16-compiled": {
+        "precision": "bf16",
+        "native_loss": False,
+        "compile_loss": True,
+        "micro_batch_size": None,
     },
 }
 
@@ -138,6 +150,7 @@ def main() -> int:
     parser.add_argument("--frames", type=int, default=4, help="measured frames per setting")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--quick", action="store_true", help="320x96 only")
+    parser.add_argument("--only-640", action="store_true", help="640x192 only")
     parser.add_argument(
         "--default-allocator",
         action="store_true",
@@ -158,7 +171,9 @@ def main() -> int:
     unknown = [m for m in modes if m not in MODES]
     if unknown:
         parser.error(f"--modes: unknown {', '.join(unknown)} (choose from {', '.join(MODES)})")
-    sizes = [(96, 320)] if args.quick else [(192, 640), (96, 320)]
+    sizes = [(192, 640), (96, 320)]
+    if args.quick or args.only_640:
+        sizes = [(96, 320)] if args.quick else [(192, 640)]
     results: dict = {
         "machine": {
             "processor": platform.processor() or platform.machine(),

@@ -411,12 +411,18 @@ def test_box_mean3_equals_pooling_of_the_reflected_image() -> None:
     assert box_mean3(torch.full((1, 1, 4, 5), 0.3)).sub(0.3).abs().max() < 1e-7
 
 
-@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+@pytest.mark.parametrize(
+    ("dtype", "native"),
+    [(torch.float64, False), (torch.float32, False), (torch.float32, True)],
+)
 @pytest.mark.parametrize("masked", [False, True])
-def test_fused_loss_equals_reference_formulation(dtype: torch.dtype, masked: bool) -> None:
-    """All scales in one batched warp with the target's SSIM statistics precomputed against
-    the reference formulation (scale by scale, pooling box means): the same terms and
-    gradients, to float64 rounding and to float32 rounding."""
+def test_fused_loss_equals_reference_formulation(
+    dtype: torch.dtype, native: bool, masked: bool
+) -> None:
+    """All scales in one batched warp with the target's SSIM statistics precomputed (with the
+    torch kernels, and in float32 also with the native C kernel) against the reference
+    formulation (scale by scale, pooling box means): the same terms and gradients, to float64
+    rounding and to float32 rounding."""
     batch, _, _ = planar_triplet(16, 32)
     batch = _double(TripletBatch.collate([batch, batch]))
     if dtype == torch.float32:
@@ -443,6 +449,7 @@ def test_fused_loss_equals_reference_formulation(dtype: torch.dtype, masked: boo
             depth_outputs=outputs,
             generator=torch.Generator().manual_seed(9),
             fused=fused,
+            native=native,
         )
         out.total.backward()
         terms.append(out)
@@ -543,6 +550,7 @@ def test_compiled_kernels_equal_the_eager_ones() -> None:
             depth_outputs=depth,
             generator=torch.Generator().manual_seed(2),
             compiled=compiled,
+            native=False,
         )
         terms.total.backward()
         outputs.append((terms.per_sample.detach(), [x.grad for x in inputs]))

@@ -138,6 +138,13 @@ def test_micro_batches_equal_the_whole_batch_up_to_rounding(networks, frames):
     _assert_same_run_up_to_rounding(outputs[0], outputs[1], networks.state_dict())
     with pytest.raises(ValueError, match="micro_batch_size"):
         OnlineConfig(micro_batch_size=0)
+    with pytest.raises(ValueError, match="micro_batch_size"):
+        OnlineConfig(micro_batch_size="some")  # type: ignore[arg-type]
+    # the default: one sample at a time on the CPU (a GPU would take the whole batch)
+    assert OnlineConfig().micro_batch_size == "auto"
+    assert Learner(copy.deepcopy(networks), OnlineConfig()).micro_batch_size == 1
+    whole = Learner(copy.deepcopy(networks), OnlineConfig(micro_batch_size=None))
+    assert whole.micro_batch_size is None
 
 
 def _posenet_by_hand(

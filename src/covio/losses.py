@@ -34,6 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from covio import native as covio_native
 from covio.batch import CENTRE, NEXT, PREVIOUS, TripletBatch
 from covio.geometry import pixel_grid, pose_vector_to_matrix, safe_grid
 from covio.models.bundle import DepthOutputs
@@ -315,7 +316,8 @@ def warp_sources(
     scale = torch.tensor(
         [2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)], dtype=uv.dtype, device=uv.device
     ).view(1, 1, 2, 1)
-    grid = safe_grid(uv * scale - 1.0).reshape(b * s, 2, h, w).permute(0, 2, 3, 1)
+    # contiguous (x, y) pairs: grid_sample's CPU backward is several times faster on them
+    grid = safe_grid(uv * scale - 1.0).reshape(b * s, 2, h, w).permute(0, 2, 3, 1).contiguous()
     warped = F.grid_sample(
         sources.reshape(b * s, c, h, w),
         grid,
@@ -699,27 +701,42 @@ def _photometric_all_scales(
     config: LossConfig,
     outputs: DepthOutputs,
     compiled: bool = False,
+    native: bool = False,
 ) -> Tensor:
-    """All ``n`` scales in one batched warp and SSIM: upsampled disparities → ``(n, B)``."""
+    """All ``n`` scales in one batched warp and SSIM: upsampled disparities → ``(n, B)``.
+
+    ``native``: the warp, the SSIM + L1 and the per-pixel minimum in :mod:`covio.native`'s C
+    kernels where they can take the images (CPU, float32, compiled); else the torch kernels
+    (``compiled``: the SSIM + L1 through ``torch.compile``)."""
     n, b = len(full_disps), target.shape[0]
     h, w = target.shape[-2:]
     depth = _depth_for_warp(torch.cat(full_disps, 0), outputs)  # (n·B, 1, H, W), scale-major
-    warped = warp_sources(
-        sources.repeat(n, 1, 1, 1, 1),
-        depth,
-        transforms.repeat(n, 1, 1, 1),
-        intrinsics.repeat(n, 1, 1),
-        context.rays.repeat(n, 1, 1),
-    ).reshape(n, b, *sources.shape[1:])
+    native = native and covio_native.usable(sources)
+    if native:
+        projection = intrinsics[:, None] @ transforms[:, :, :3, :]  # (B, S, 3, 4)
+        warped = covio_native.warp_sources(sources, depth, projection, context.rays)
+    else:
+        warped = warp_sources(
+            sources.repeat(n, 1, 1, 1, 1),
+            depth,
+            transforms.repeat(n, 1, 1, 1),
+            intrinsics.repeat(n, 1, 1),
+            context.rays.repeat(n, 1, 1),
+        ).reshape(n, b, *sources.shape[1:])
     target_mean, target_mean_sq = context.target_mean, context.target_mean_sq
     if target_mean is None or target_mean_sq is None:
         target_mean, target_mean_sq = box_mean3(target), box_mean3(target * target)
-    losses = _reprojection_against_target(
-        warped, target, target_mean, target_mean_sq, config.ssim_weight, compiled
-    )  # (n, B, 2, H, W)
-    if context.identity is not None:
-        losses = torch.cat([context.identity.expand(n, -1, -1, -1, -1), losses], 2)
-    per_pixel = losses.min(2).values.reshape(n, b, h * w)
+    if native:
+        per_pixel = covio_native.photometric_min(
+            warped, target, target_mean, target_mean_sq, context.identity, config.ssim_weight
+        ).reshape(n, b, h * w)
+    else:
+        losses = _reprojection_against_target(
+            warped, target, target_mean, target_mean_sq, config.ssim_weight, compiled
+        )  # (n, B, 2, H, W)
+        if context.identity is not None:
+            losses = torch.cat([context.identity.expand(n, -1, -1, -1, -1), losses], 2)
+        per_pixel = losses.min(2).values.reshape(n, b, h * w)
     if pixel_mask is None:
         return per_pixel.mean(2)
     m = pixel_mask.reshape(1, b, h * w).to(per_pixel.dtype)
@@ -739,6 +756,7 @@ def self_supervised_loss(
     generator: torch.Generator | None = None,
     fused: bool = True,
     compiled: bool = False,
+    native: bool = True,
 ) -> LossTerms:
     """The full CoVIO loss of a triplet batch from the networks' outputs.
 
@@ -769,6 +787,10 @@ def self_supervised_loss(
             ``torch.compile`` (several times faster on the CPU; a few seconds to compile once
             per process; eager with a warning where compiling fails). Same values up to float
             rounding.
+        native: with ``fused``, the warp, the SSIM + L1 and the per-pixel minimum (forward and
+            backward) in :mod:`covio.native`'s C kernels where they can take the images
+            (float32 on the CPU, compiled at first use; else the torch kernels, chosen by
+            ``compiled``): the fastest on the CPU, same values up to float rounding (default).
 
     Returns:
         :class:`LossTerms`.
@@ -829,6 +851,7 @@ def self_supervised_loss(
             config,
             depth_outputs,
             compiled,
+            native,
         ).unbind(0)
     else:
         per_scale_pr = tuple(

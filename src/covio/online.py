@@ -120,12 +120,18 @@ class OnlineConfig:
         channels_last: networks and their inputs in channels-last memory order (default: faster
             for the CPU's convolutions in both precisions; same values up to float rounding).
         compile_loss: run the loss's SSIM + L1 kernels through ``torch.compile`` (see
-            :func:`covio.losses.self_supervised_loss`; optimised path only).
+            :func:`covio.losses.self_supervised_loss`; optimised path only; on the CPU in
+            float32 the native kernel takes precedence where it is on and compiled).
+        native_loss: the photometric SSIM + L1 and per-pixel minimum in covio's C kernel
+            (:mod:`covio.native`; default; optimised path, float32 on the CPU, compiled at first
+            use, else the torch kernels with one warning). Same values up to float rounding.
         micro_batch_size: samples per forward/backward pass in the optimised path, gradients
             accumulated over the batch before the one optimiser step (``None``: the whole batch
-            at once). Batch norm is frozen, so the samples are independent and the update is
-            the same up to float rounding; one sample at a time keeps a third of the
-            activations of b = 3 in memory.
+            at once; ``"auto"``, the default: 1 on the CPU, the whole batch on CUDA). Batch norm
+            is frozen, so the samples are independent and the update is the same up to float
+            rounding. One sample at a time keeps a third of the activations of b = 3 in memory
+            and, on the CPU, is faster: its full-resolution tensors stay in the caches and in
+            the heap (measured in ``benchmarks/online.py``); a GPU wants the whole batch.
         seed: seeds the jitter, the tie noise and the buffer's sampling.
         loss: loss weights and settings (the scales and the depth range are the networks').
     """
@@ -142,7 +148,8 @@ class OnlineConfig:
     precision: Precision = "fp32"
     channels_last: bool = True
     compile_loss: bool = False
-    micro_batch_size: int | None = None
+    native_loss: bool = True
+    micro_batch_size: int | Literal["auto"] | None = "auto"
     seed: int = 0
     loss: LossConfig = field(default_factory=LossConfig)
 
@@ -155,8 +162,9 @@ class OnlineConfig:
             raise ValueError(
                 f"pose_from: expected 'last_cycle' or 'after_update', got {self.pose_from!r}"
             )
-        if self.micro_batch_size is not None and self.micro_batch_size < 1:
-            raise ValueError(f"micro_batch_size must be >= 1, got {self.micro_batch_size}")
+        size = self.micro_batch_size
+        if size != "auto" and size is not None and (not isinstance(size, int) or size < 1):
+            raise ValueError(f"micro_batch_size must be >= 1, 'auto' or None, got {size!r}")
         check_precision_name(self.precision)
         if not isinstance(self.replay, ReplayConfig):
             raise TypeError(f"replay: expected a ReplayConfig, got {type(self.replay).__name__}")
@@ -528,6 +536,15 @@ class Learner:
         result.seconds = seconds
         return result
 
+    @property
+    def micro_batch_size(self) -> int | None:
+        """Samples per forward/backward pass (``config.micro_batch_size`` with ``"auto"``
+        resolved for this learner's device; ``None``: the whole batch)."""
+        size = self.config.micro_batch_size
+        if size == "auto":
+            return 1 if self.device.type == "cpu" else None
+        return size
+
     def _autocast(self) -> contextlib.AbstractContextManager[None]:
         """Mixed precision for network forward passes (never around a loss)."""
         return autocast(self.config.precision, self.device)
@@ -682,7 +699,7 @@ class Learner:
                 self._split_pose(translation[:, 0], k),
             )
 
-        step = self.config.micro_batch_size or b
+        step = self.micro_batch_size or b
         chunks = [slice(start, min(start + step, b)) for start in range(0, b, step)]
         pose = self._run_cycles(batch, forward, context, result, chunks=chunks)
         if self.config.pose_from == "after_update":
@@ -779,6 +796,7 @@ class Learner:
                     sample_weights=weights[rows],
                     fused=not self.config.straightforward,
                     compiled=self.config.compile_loss and not self.config.straightforward,
+                    native=self.config.native_loss,
                 )
                 total = terms.total
                 total_value += float(total.detach())

@@ -95,6 +95,8 @@ class PretrainConfig:
         channels_last: networks and inputs in channels-last memory order (faster on the CPU).
         compile_loss: the loss's SSIM kernels through ``torch.compile``
             (:func:`covio.losses.self_supervised_loss`).
+        native_loss: the photometric SSIM + L1 and per-pixel minimum in covio's C kernel
+            (:mod:`covio.native`; default; float32 on the CPU, else the torch kernels).
         loss: the loss's weights and settings.
         randomisation: domain randomisation preset (:mod:`covio.synth.randomise`: ``none``,
             ``photometric``, ``full``; ``None`` = ``none``, today's training bit for bit). Its
@@ -157,6 +159,7 @@ class PretrainConfig:
     precision: Precision = "fp32"
     channels_last: bool = True
     compile_loss: bool = False
+    native_loss: bool = True
     loss: LossConfig = field(default_factory=LossConfig)
     randomisation: str | None = None
     init_from: str | None = None
@@ -682,6 +685,7 @@ def _train_epoch(
             depth_outputs=nets.config.depth_outputs,
             generator=generator,
             compiled=config.compile_loss,
+            native=config.native_loss,
         )
         optimizer.zero_grad(set_to_none=True)
         if scaler is None:

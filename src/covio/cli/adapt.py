@@ -32,6 +32,18 @@ SPEC_HELP = (
 )
 
 
+def _micro_batch_size(text: str) -> int | str | None:
+    if text in ("auto", "all"):
+        return None if text == "all" else text
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, auto or all, got {text!r}")
+    return value
+
+
 def add_learner_options(parser: argparse.ArgumentParser) -> None:
     """The learner's settings (:class:`covio.online.OnlineConfig`) as options, with
     ``--device`` and ``--precision``."""
@@ -87,14 +99,22 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--compile-loss",
         action="store_true",
-        help="fuse the loss's SSIM kernels with torch.compile (faster; compiles a few seconds)",
+        help="fuse the loss's SSIM kernels with torch.compile (compiles a few seconds; on the "
+        "CPU in fp32 the native kernel takes precedence)",
+    )
+    g.add_argument(
+        "--no-native-loss",
+        action="store_true",
+        help="the loss's torch kernels instead of covio's C kernel (default: the C kernel, "
+        "compiled at first use, on the CPU; see covio.native)",
     )
     g.add_argument(
         "--micro-batch-size",
-        type=int,
-        default=None,
-        metavar="M",
-        help="samples per forward/backward pass, gradients accumulated (1: least memory)",
+        type=_micro_batch_size,
+        default="auto",
+        metavar="M|auto|all",
+        help="samples per forward/backward pass, gradients accumulated (default auto: 1 on the "
+        "CPU, least memory and fastest there; all: the whole batch, best on a GPU)",
     )
     g.add_argument("--seed", type=int, default=d.seed)
     g.add_argument(
@@ -125,6 +145,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
         precision=args.precision,
         channels_last=not args.no_channels_last,
         compile_loss=args.compile_loss,
+        native_loss=not args.no_native_loss,
         micro_batch_size=args.micro_batch_size,
         seed=args.seed,
     )

@@ -132,7 +132,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--compile-loss",
         action="store_true",
-        help="fuse the loss's SSIM kernels with torch.compile (faster; compiles a few seconds)",
+        help="fuse the loss's SSIM kernels with torch.compile (compiles a few seconds; on the "
+        "CPU in fp32 the native kernel takes precedence)",
+    )
+    parser.add_argument(
+        "--no-native-loss",
+        action="store_true",
+        help="the loss's torch kernels instead of covio's C kernel (default: the C kernel, "
+        "compiled at first use, on the CPU; see covio.native)",
     )
     parser.add_argument(
         "--randomise",
@@ -190,6 +197,7 @@ def run(args: argparse.Namespace) -> int:
         initial_forward_m=args.initial_forward,
         precision=args.precision,
         compile_loss=args.compile_loss,
+        native_loss=not args.no_native_loss,
         loss=LossConfig(),
         randomisation=None if args.randomise == "none" else args.randomise,
         init_from=args.init_from,
