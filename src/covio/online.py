@@ -130,8 +130,8 @@ class OnlineConfig:
             at once; ``"auto"``, the default: 1 on the CPU, the whole batch on CUDA). Batch norm
             is frozen, so the samples are independent and the update is the same up to float
             rounding. One sample at a time keeps a third of the activations of b = 3 in memory
-            and, on the CPU, is faster: its full-resolution tensors stay in the caches and in
-            the heap (measured in ``benchmarks/online.py``); a GPU wants the whole batch.
+            (640×192 measured in ``benchmarks/online.py``: 1.3 instead of 1.6 GB peak) for
+            5–10 % of the speed on the CPU; a GPU wants the whole batch.
         seed: seeds the jitter, the tie noise and the buffer's sampling.
         loss: loss weights and settings (the scales and the depth range are the networks').
     """

@@ -114,7 +114,7 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         default="auto",
         metavar="M|auto|all",
         help="samples per forward/backward pass, gradients accumulated (default auto: 1 on the "
-        "CPU, least memory and fastest there; all: the whole batch, best on a GPU)",
+        "CPU, least memory; all: the whole batch, 5-10%% faster on the CPU, best on a GPU)",
     )
     g.add_argument("--seed", type=int, default=d.seed)
     g.add_argument(
