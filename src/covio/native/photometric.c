@@ -27,6 +27,15 @@
 
 static inline int reflect(int i, int n) { return i < 0 ? 1 : (i >= n ? n - 2 : i); }
 
+/* SSIM's factors at one pixel from the box means: SSIM = (a b) / (c d). */
+static inline void ssim_factors(float m, float n, float mxx, float mxy, float myy, float *a,
+                                float *b, float *c, float *d) {
+    *a = 2.0f * m * n + SSIM_C1;
+    *b = 2.0f * (mxy - m * n) + SSIM_C2;
+    *c = m * m + n * n + SSIM_C1;
+    *d = (mxx - m * m) + (myy - n * n) + SSIM_C2;
+}
+
 /* Vertical 3-sums of x, x*x and x*y for output row i (rows i-1, i, i+1, reflected). */
 static void vertical_sums(const float *restrict x, const float *restrict y, int H, int W, int i,
                           float *restrict vx, float *restrict vxx, float *restrict vxy) {
@@ -115,11 +124,8 @@ static void box_gradients_row(const float *restrict mx, const float *restrict mx
                               int W, float *restrict g_mu, float *restrict g_xx,
                               float *restrict g_xy) {
     for (int j = 0; j < W; ++j) {
-        float m = mx[j], n = my[j];
-        float a = 2.0f * m * n + SSIM_C1;
-        float b = 2.0f * (mxy[j] - m * n) + SSIM_C2;
-        float cc = m * m + n * n + SSIM_C1;
-        float d = (mxx[j] - m * m) + (myy[j] - n * n) + SSIM_C2;
+        float m = mx[j], n = my[j], a, b, cc, d;
+        ssim_factors(m, n, mxx[j], mxy[j], myy[j], &a, &b, &cc, &d);
         float inv = 1.0f / (cc * d);
         float ssim = (a * b) * inv;
         float dis = (1.0f - ssim) / 2.0f;
@@ -161,11 +167,8 @@ int covio_photometric_forward(const float *warped, const float *target, const fl
                 const float *myy = yy + (size_t)c * plane + (size_t)i * W;
                 const float *xr = x + (size_t)i * W, *yr = y + (size_t)i * W;
                 for (int j = 0; j < W; ++j) {
-                    float m = mx[j], n = my[j];
-                    float a = 2.0f * m * n + SSIM_C1;
-                    float b = 2.0f * (mxy[j] - m * n) + SSIM_C2;
-                    float cc = m * m + n * n + SSIM_C1;
-                    float d = (mxx[j] - m * m) + (myy[j] - n * n) + SSIM_C2;
+                    float a, b, cc, d;
+                    ssim_factors(mx[j], my[j], mxx[j], mxy[j], myy[j], &a, &b, &cc, &d);
                     float v = (1.0f - (a * b) / (cc * d)) / 2.0f;
                     v = v < 0.0f ? 0.0f : (v > 1.0f ? 1.0f : v);
                     ls[j] += alpha * inv_c * v + (1.0f - alpha) * inv_c * fabsf(yr[j] - xr[j]);
