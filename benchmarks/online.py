@@ -7,9 +7,10 @@ process so that its peak resident memory (ru_maxrss) is its own:
 * ``straightforward-fp32``: the reference implementation's workload (everything recomputed
   every cycle, the loss in its reference formulation, contiguous NCHW tensors, float32);
 * ``optimised-fp32``, ``optimised-bf16``: the optimised learner with its defaults (channels-last,
-  the native C loss kernel of :mod:`covio.native`, micro-batches of one sample on the CPU) in
-  float32 and with bfloat16 autocast;
+  the native C loss kernels of :mod:`covio.native`, ``micro_batch_size="auto"``: one sample at a
+  time at 640×192, the whole batch at 320×96) in float32 and with bfloat16 autocast;
 * ``optimised-fp32-nchw``: the same without channels-last (shows that gain);
+* ``optimised-fp32-micro1``, ``optimised-bf16-micro1``: one sample per forward/backward pass;
 * ``optimised-fp32-whole-batch``, ``optimised-bf16-whole-batch``: the whole batch in one
   forward/backward pass (``micro_batch_size=None``);
 * ``optimised-fp32-torch-loss``: whole batch, the loss's torch kernels (``native_loss=False``:
@@ -49,6 +50,8 @@ MODES = {
     "optimised-fp32": {},
     "optimised-bf16": {"precision": "bf16"},
     "optimised-fp32-nchw": {"channels_last": False},
+    "optimised-fp32-micro1": {"micro_batch_size": 1},
+    "optimised-bf16-micro1": {"precision": "bf16", "micro_batch_size": 1},
     "optimised-fp32-whole-batch": {"micro_batch_size": None},
     "optimised-bf16-whole-batch": {"precision": "bf16", "micro_batch_size": None},
     "optimised-fp32-torch-loss": {"native_loss": False, "micro_batch_size": None},

@@ -140,9 +140,12 @@ def test_micro_batches_equal_the_whole_batch_up_to_rounding(networks, frames):
         OnlineConfig(micro_batch_size=0)
     with pytest.raises(ValueError, match="micro_batch_size"):
         OnlineConfig(micro_batch_size="some")  # type: ignore[arg-type]
-    # the default: one sample at a time on the CPU (a GPU would take the whole batch)
+    # the default: one sample at a time on the CPU from 640×192 up (smaller images and a GPU
+    # take the whole batch)
     assert OnlineConfig().micro_batch_size == "auto"
-    assert Learner(copy.deepcopy(networks), OnlineConfig()).micro_batch_size == 1
+    assert Learner(copy.deepcopy(networks), OnlineConfig()).micro_batch_size is None
+    large = Networks(ModelConfig(height=192, width=640))
+    assert Learner(large, OnlineConfig()).micro_batch_size == 1
     whole = Learner(copy.deepcopy(networks), OnlineConfig(micro_batch_size=None))
     assert whole.micro_batch_size is None
 

@@ -94,6 +94,8 @@ __all__ = [
 ]
 
 PoseFrom = Literal["last_cycle", "after_update"]
+# ``micro_batch_size="auto"``: one sample at a time on the CPU from this many pixels (640×192).
+AUTO_MICRO_BATCH_PIXELS = 640 * 192
 
 
 @dataclass(frozen=True)
@@ -127,11 +129,12 @@ class OnlineConfig:
             use, else the torch kernels with one warning). Same values up to float rounding.
         micro_batch_size: samples per forward/backward pass in the optimised path, gradients
             accumulated over the batch before the one optimiser step (``None``: the whole batch
-            at once; ``"auto"``, the default: 1 on the CPU, the whole batch on CUDA). Batch norm
-            is frozen, so the samples are independent and the update is the same up to float
-            rounding. One sample at a time keeps a third of the activations of b = 3 in memory
-            (640×192 measured in ``benchmarks/online.py``: 1.3 instead of 1.6 GB peak) for
-            5–10 % of the speed on the CPU; a GPU wants the whole batch.
+            at once; ``"auto"``, the default: 1 on the CPU from 640×192 pixels up, else the
+            whole batch). Batch norm is frozen, so the samples are independent and the update
+            is the same up to float rounding. One sample at a time keeps a third of the
+            activations of b = 3 in memory: at 640×192 (``benchmarks/online.py``) 1.35 instead of
+            1.65 GB peak for 0–10 % of the speed on the CPU; at 320×96 it saves 0.06 GB for
+            10–25 %, so smaller images take the whole batch, and so does a GPU.
         seed: seeds the jitter, the tie noise and the buffer's sampling.
         loss: loss weights and settings (the scales and the depth range are the networks').
     """
@@ -542,7 +545,8 @@ class Learner:
         resolved for this learner's device; ``None``: the whole batch)."""
         size = self.config.micro_batch_size
         if size == "auto":
-            return 1 if self.device.type == "cpu" else None
+            pixels = self.nets.config.height * self.nets.config.width
+            return 1 if self.device.type == "cpu" and pixels >= AUTO_MICRO_BATCH_PIXELS else None
         return size
 
     def _autocast(self) -> contextlib.AbstractContextManager[None]:

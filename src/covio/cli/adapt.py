@@ -114,7 +114,7 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         default="auto",
         metavar="M|auto|all",
         help="samples per forward/backward pass, gradients accumulated (default auto: 1 on the "
-        "CPU, least memory; all: the whole batch, 5-10%% faster on the CPU, best on a GPU)",
+        "CPU from 640x192 pixels up, the least memory; else all: the whole batch, faster)",
     )
     g.add_argument("--seed", type=int, default=d.seed)
     g.add_argument(
