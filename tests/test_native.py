@@ -220,7 +220,7 @@ def test_unavailable_reasons(fresh_state, monkeypatch, tmp_path: Path):
         assert not native.available()
 
 
-def test_learner_with_the_native_kernel_equals_the_torch_kernels():
+def test_learner_with_the_native_kernel_equals_the_torch_kernels(monkeypatch):
     from covio.models.bundle import ModelConfig, Networks
     from covio.online import OnlineConfig
     from covio.replay import ReplayConfig
@@ -232,6 +232,17 @@ def test_learner_with_the_native_kernel_equals_the_torch_kernels():
     seq = SyntheticSequence("forest_road", frames=6, height=64, width=64, seed=1)
     frames = [seq[i] for i in range(len(seq))]
     outputs = []
+    calls = {"warp": 0, "photometric": 0}
+
+    def counted(name, function):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return function(*args, **kwargs)
+
+        return wrapper
+
+    monkeypatch.setattr(native, "warp_sources", counted("warp", native.warp_sources))
+    monkeypatch.setattr(native, "photometric_min", counted("photometric", native.photometric_min))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
@@ -242,6 +253,10 @@ def test_learner_with_the_native_kernel_equals_the_torch_kernels():
             )
             _, results = _run(nets, frames, config)
             outputs.append((nets.state_dict(), [r.pose for r in results], results))
+            if on:  # the kernels ran: once per forward pass (4 adapted frames × 2 cycles)
+                assert calls["warp"] == calls["photometric"] >= 8
+                seen = dict(calls)
+        assert calls == seen  # and not at all with native_loss=False
     finally:
         torch.set_num_threads(threads)
     assert max(r.replay_samples for r in outputs[0][2]) == 2

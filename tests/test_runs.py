@@ -253,6 +253,27 @@ def test_adapt_run_resumes_from_a_commit_with_the_same_results(
         assert (ours / "learner.pt").is_file() and (ours / "weights" / "covio.json").is_file()
 
 
+def test_adapt_run_resumes_a_run_file_of_an_older_covio(networks: Networks, tmp_path: Path) -> None:
+    # Runs saved before micro_batch_size="auto" and native_loss recorded null / nothing: the
+    # settings that change only speed and rounding do not block the resume; others still do.
+    ckpt = save_checkpoint(networks, tmp_path / "ckpt")
+    specs = ["synth:forest_road:seed=1:frames=6"]
+    run = AdaptRun(tmp_path / "run", ckpt, specs, FAST, lengths_m=(1.0,))
+    run.run_dir.mkdir(parents=True, exist_ok=True)
+    run._check_or_write_description()
+    path = tmp_path / "run" / "run.json"
+    old = json.loads(path.read_text())
+    old["online"]["micro_batch_size"] = None
+    del old["online"]["native_loss"]
+    old["online"]["channels_last"] = False
+    path.write_text(json.dumps(old))
+    run._check_or_write_description()  # resumes
+    old["online"]["batch_size"] = 1
+    path.write_text(json.dumps(old))
+    with pytest.raises(ValueError, match="holds a run with a different online"):
+        run._check_or_write_description()
+
+
 def test_run_progress_file_errors_name_the_file_and_field(tmp_path: Path) -> None:
     path = tmp_path / "current.json"
     path.write_text(json.dumps({"generation": 0, "sequence": -1, "next_frame": 0}))

@@ -711,9 +711,10 @@ def _photometric_all_scales(
     n, b = len(full_disps), target.shape[0]
     h, w = target.shape[-2:]
     depth = _depth_for_warp(torch.cat(full_disps, 0), outputs)  # (n·B, 1, H, W), scale-major
-    native = native and covio_native.usable(sources)
+    native = native and covio_native.usable(sources) and depth.dtype == torch.float32
     if native:
-        projection = intrinsics[:, None] @ transforms[:, :, :3, :]  # (B, S, 3, 4)
+        # float32 even under a caller's autocast (the kernels take float32 only)
+        projection = (intrinsics[:, None] @ transforms[:, :, :3, :]).float()  # (B, S, 3, 4)
         warped = covio_native.warp_sources(sources, depth, projection, context.rays)
     else:
         warped = warp_sources(

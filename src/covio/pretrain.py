@@ -478,11 +478,14 @@ def pretrain(
                 json.loads((run_dir / "config.json").read_text())
             ).to_dict()
             ours = config.to_dict()
-            if {k: v for k, v in stored.items() if k != "epochs"} != {
-                k: v for k, v in ours.items() if k != "epochs"
+            # epochs may grow; the loss kernels change only the speed and the float rounding
+            free = {"epochs", "native_loss", "compile_loss"}
+            if {k: v for k, v in stored.items() if k not in free} != {
+                k: v for k, v in ours.items() if k not in free
             }:
                 raise ValueError(
-                    f"{run_dir}: resume with a different configuration (only epochs may change)"
+                    f"{run_dir}: resume with a different configuration (only epochs and the "
+                    "loss kernels may change)"
                 )
             if rank == 0:
                 atomic_write_text(run_dir / "config.json", json.dumps(ours, indent=2))

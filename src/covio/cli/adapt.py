@@ -100,7 +100,7 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         "--compile-loss",
         action="store_true",
         help="fuse the loss's SSIM kernels with torch.compile (compiles a few seconds; on the "
-        "CPU in fp32 the native kernel takes precedence)",
+        "CPU, where the loss is float32 in every precision, the native kernels take precedence)",
     )
     g.add_argument(
         "--no-native-loss",

@@ -133,7 +133,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--compile-loss",
         action="store_true",
         help="fuse the loss's SSIM kernels with torch.compile (compiles a few seconds; on the "
-        "CPU in fp32 the native kernel takes precedence)",
+        "CPU, where the loss is float32 in every precision, the native kernels take precedence)",
     )
     parser.add_argument(
         "--no-native-loss",
@@ -206,7 +206,13 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
-        config = dataclasses.replace(stored, epochs=args.epochs) if stored != config else config
+        # the stored run's settings, with this command's epochs and loss kernels
+        config = dataclasses.replace(
+            stored,
+            epochs=args.epochs,
+            compile_loss=args.compile_loss,
+            native_loss=not args.no_native_loss,
+        )
     sequences = None
     if args.source:
         sequences = []

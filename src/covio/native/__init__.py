@@ -20,15 +20,17 @@ source, the flags, the compiler and the CPU; written atomically) and loaded with
 :mod:`ctypes`: no torch headers, no build step at install, about a second once. Where no
 compiler works, or with ``COVIO_NATIVE=0`` in the environment, :func:`available` is False
 (with one warning saying why) and the loss runs its torch kernels: same values up to float
-rounding. Several torch threads run independent (scale, sample) planes in parallel (ctypes
-releases the interpreter lock); the results do not depend on the thread count.
+rounding. Where the cache folder cannot be written, a private folder of this user in the
+temporary directory (``covio-kernels-UID``, mode 0700) takes its place. Independent (scale,
+sample) planes run on a pool of ``torch.get_num_threads()`` Python threads (ctypes releases the
+interpreter lock); the results do not depend on the thread count.
 
 Numerics: float32, the formulas of :mod:`covio.losses` per pixel, the box means summed in the
 order of :func:`covio.losses.box_mean3`; the channel means, the L1 term and the SSIM's
 divisions are arranged differently (rounding-level differences, tested against float64
 autograd of the torch formulation). Ties in the minimum go to the first of
 ``[identity..., sources...]``; NaN propagates, as in :func:`torch.min`. The warp's pose
-gradient is summed over the pixels in float64.
+gradient is summed in float32 along each row of pixels and over the rows in float64.
 """
 
 from __future__ import annotations
@@ -114,11 +116,26 @@ def _load() -> ctypes.CDLL | str:
         return f"no C compiler ({cc!r} is not on PATH; set CC)"
     version = _compiler_version(cc)
     complaints = []
-    for flags in ([*_FLAGS, "-march=native", "-mprefer-vector-width=512"], _FLAGS):
+    native = ["-march=native"]
+    if platform.machine().lower() in {"x86_64", "amd64"}:
+        native.append("-mprefer-vector-width=512")  # AVX-512 where there is some
+    # the shared temporary folder only as this user's own (0700) folder, never another's file
+    private = Path(tempfile.gettempdir()) / f"covio-kernels-{os.getuid()}"
+    for flags in ([*_FLAGS, *native], _FLAGS):
         identity = [_SOURCE.read_text(), " ".join(flags), cc, version, _cpu_signature()]
         key = hashlib.sha256("\0".join(identity).encode()).hexdigest()[:20]
-        for folder in (_cache_dir() / "kernels", Path(tempfile.gettempdir()) / "covio-kernels"):
+        for folder in (_cache_dir() / "kernels", private):
             path = folder / f"photometric-{key}.so"
+            if folder == private:
+                try:
+                    folder.mkdir(mode=0o700, exist_ok=True)
+                    info = folder.stat()
+                except OSError as error:
+                    complaints.append(f"{folder}: {error}")
+                    continue
+                if info.st_uid != os.getuid() or info.st_mode & 0o077:
+                    complaints.append(f"{folder}: not this user's private folder")
+                    continue
             if not path.is_file():
                 try:
                     complaint = _compile(cc, flags, path)
@@ -193,9 +210,13 @@ def _run(tasks: list[Any]) -> None:
     if threads <= 1:
         statuses = [task() for task in tasks]
     else:
-        pool = _state.get("pool")
-        if pool is None or pool._max_workers < threads:
-            pool = _state["pool"] = ThreadPoolExecutor(threads, thread_name_prefix="covio-loss")
+        with _lock:
+            pool, size = _state.get("pool"), _state.get("pool_size", 0)
+            if pool is None or size != threads:
+                if pool is not None:
+                    pool.shutdown(wait=False)
+                pool = _state["pool"] = ThreadPoolExecutor(threads, thread_name_prefix="covio-loss")
+                _state["pool_size"] = threads
         statuses = list(pool.map(lambda task: task(), tasks))
     if any(statuses):
         raise MemoryError("covio's native loss kernels could not allocate their buffers")
@@ -321,8 +342,9 @@ def photometric_min(
         shape = (b, value.shape[1] if name == "identity" else c, h, w)
         if tuple(value.shape) != (shape if name == "identity" else want):
             raise ValueError(f"{name}: expected shape {shape}, got {tuple(value.shape)}")
-    if identity is not None and identity.shape[1] + s > 255:
-        raise ValueError(f"at most 255 candidates per pixel, got {identity.shape[1] + s}")
+    candidates = s + (0 if identity is None else identity.shape[1])
+    if candidates > 255:
+        raise ValueError(f"at most 255 candidates per pixel, got {candidates}")
     for name, value in {"warped": warped, **named}.items():
         if value.dtype != torch.float32 or value.device.type != "cpu":
             raise ValueError(
@@ -435,7 +457,8 @@ def warp_sources(sources: Tensor, depth: Tensor, projection: Tensor, rays: Tenso
         raise ValueError(f"projection: expected ({b}, {s}, 3, 4), got {tuple(projection.shape)}")
     if tuple(rays.shape) != (b, 3, h * w):
         raise ValueError(f"rays: expected ({b}, 3, {h * w}), got {tuple(rays.shape)}")
-    for name, value in (("sources", sources), ("depth", depth), ("projection", projection)):
+    checked = (("sources", sources), ("depth", depth), ("projection", projection), ("rays", rays))
+    for name, value in checked:
         if value.dtype != torch.float32 or value.device.type != "cpu":
             raise ValueError(
                 f"{name}: expected float32 on the CPU, got {value.dtype} on {value.device}"

@@ -59,6 +59,10 @@ CURRENT_FILE = "current.json"
 RECORD_FILE = "record.npz"
 LEARNER_DIR = "learner"
 
+# OnlineConfig fields that change only the speed, the memory and the float rounding of a run:
+# a resumed run may take other values (e.g. a run saved before micro_batch_size="auto").
+SPEED_ONLY_SETTINGS = ("micro_batch_size", "native_loss", "compile_loss", "channels_last")
+
 
 @dataclass(frozen=True)
 class RunProgress:
@@ -194,6 +198,11 @@ class AdaptRun:
             stored = json.loads(path.read_text())
             if isinstance(stored.get("online"), dict):  # written by an older covio: normalise
                 stored["online"] = OnlineConfig.from_dict(stored["online"]).to_dict()
+                # settings that change only the speed and the float rounding (like the device,
+                # which the description leaves out): a run resumes with other values
+                for key in SPEED_ONLY_SETTINGS:
+                    if key in ours["online"]:
+                        stored["online"][key] = ours["online"][key]
                 stored = json.loads(json.dumps(stored))
             stored.setdefault("skip_bad_frames", False)
         check_or_write_json(
