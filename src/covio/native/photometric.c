@@ -58,6 +58,16 @@ static void horizontal_mean(const float *restrict v, int W, float *restrict out)
     out[W - 1] = ((v[W - 2] + v[W - 1]) + v[W - 2]) * ninth;
 }
 
+/* Row i of the 3x3 box means of x, x*x and x*y (reflection padding) into mx, mxx, mxy; vx, vxx,
+ * vxy are scratch rows (left holding the vertical sums). */
+static void box_means_row(const float *x, const float *y, int H, int W, int i, float *vx,
+                          float *vxx, float *vxy, float *mx, float *mxx, float *mxy) {
+    vertical_sums(x, y, H, W, i, vx, vxx, vxy);
+    horizontal_mean(vx, W, mx);
+    horizontal_mean(vxx, W, mxx);
+    horizontal_mean(vxy, W, mxy);
+}
+
 /* The adjoint of the reflected 3-sum along a row of length W >= 4. */
 static void horizontal_adjoint(const float *restrict g, int W, float *restrict out) {
     out[0] = g[0] + g[1];
@@ -148,7 +158,7 @@ int covio_photometric_forward(const float *warped, const float *target, const fl
                               int W, float alpha, float *out, uint8_t *argmin) {
     float *buf = malloc(sizeof(float) * (size_t)W * (6 + S));
     if (!buf) return 1;
-    float *restrict vx = buf, *restrict vxx = buf + W, *vxy = buf + 2 * W, *mx = buf + 3 * W, *mxx = buf + 4 * W,
+    float *vx = buf, *vxx = buf + W, *vxy = buf + 2 * W, *mx = buf + 3 * W, *mxx = buf + 4 * W,
           *mxy = buf + 5 * W, *loss = buf + 6 * W;
     const size_t plane = (size_t)H * W;
     const float inv_c = 1.0f / (float)C;
@@ -159,10 +169,7 @@ int covio_photometric_forward(const float *warped, const float *target, const fl
             for (int c = 0; c < C; ++c) {
                 const float *x = warped + ((size_t)s * C + c) * plane;
                 const float *y = target + (size_t)c * plane;
-                vertical_sums(x, y, H, W, i, vx, vxx, vxy);
-                horizontal_mean(vx, W, mx);
-                horizontal_mean(vxx, W, mxx);
-                horizontal_mean(vxy, W, mxy);
+                box_means_row(x, y, H, W, i, vx, vxx, vxy, mx, mxx, mxy);
                 const float *my = mu_y + (size_t)c * plane + (size_t)i * W;
                 const float *myy = yy + (size_t)c * plane + (size_t)i * W;
                 const float *xr = x + (size_t)i * W, *yr = y + (size_t)i * W;
@@ -203,7 +210,7 @@ int covio_photometric_backward(const float *grad, const uint8_t *argmin, const f
     if (!planes) return 1;
     float *p_mu = planes, *p_xx = planes + plane, *p_xy = planes + 2 * plane;
     float *row = planes + 3 * plane;
-    float *restrict vx = row, *restrict vxx = row + W, *vxy = row + 2 * W, *mx = row + 3 * W, *mxx = row + 4 * W,
+    float *vx = row, *vxx = row + W, *vxy = row + 2 * W, *mx = row + 3 * W, *mxx = row + 4 * W,
           *mxy = row + 5 * W, *gs = row + 6 * W;
     const float inv_c = 1.0f / (float)C;
     for (int s = 0; s < S; ++s) {
@@ -213,10 +220,7 @@ int covio_photometric_backward(const float *grad, const uint8_t *argmin, const f
             const float *y = target + (size_t)c * plane;
             /* pass 1: the gradients at the box means, adjoint along the rows, times 1/9 */
             for (int i = 0; i < H; ++i) {
-                vertical_sums(x, y, H, W, i, vx, vxx, vxy);
-                horizontal_mean(vx, W, mx);
-                horizontal_mean(vxx, W, mxx);
-                horizontal_mean(vxy, W, mxy);
+                box_means_row(x, y, H, W, i, vx, vxx, vxy, mx, mxx, mxy);
                 const float *my = mu_y + (size_t)c * plane + (size_t)i * W;
                 const float *myy = yy + (size_t)c * plane + (size_t)i * W;
                 const float *g = grad + (size_t)i * W;
