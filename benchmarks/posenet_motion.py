@@ -6,8 +6,12 @@ and the shared KITTI 06 excerpt where ``../shared`` has it — PoseNet runs on t
 ``(k, k + s)`` for ``s`` = 1, 2, 3 (every third ``k``) and on each frame with itself. Written per
 data set: the mean predicted and true ‖t‖ per ``s``, the Pearson correlation of predicted with
 true ‖t‖ over all pairs, and the mean ‖t‖ of a frame with itself (0 for a network that measures
-motion; the speed it always outputs for one that does not). A PoseNet that measures motion
-gives predicted ‖t‖ that grows with ``s`` and a correlation near 1.
+motion; the speed it always outputs for one that does not), the scale at ``s`` = 1 (mean
+predicted over mean true ‖t‖: on a nearly straight drive such as the KITTI excerpt the KITTI
+t_err is mostly this ratio's distance from 1) and, for ``s`` = 1, the mean predicted and true
+rotation (axis-angle, degrees, about the camera's x / y / z axes: a non-zero mean yaw on a
+straight drive is a turning bias). A PoseNet that measures motion gives predicted ‖t‖ that
+grows with ``s`` and a correlation near 1.
 
     .venv/bin/python benchmarks/posenet_motion.py [--checkpoint CKPT ...] \
         [--out benchmarks/results/posenet_motion.json]
@@ -24,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from covio.geometry import matrix_to_axis_angle
 from covio.io import atomic_write_text
 from covio.models.checkpoint import load_checkpoint
 
@@ -58,12 +63,18 @@ def measure(nets: Any, frames: list[Any]) -> dict[str, Any]:
     ]
     truth = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
     predicted, actual, per_stride = [], [], {}
+    rotations: list[tuple[np.ndarray, np.ndarray]] = []
     for s in STRIDES:
         pairs = []
         for k in range(0, len(frames) - s, 3):
-            _, t = nets.pose(images[k], images[k + s])
+            axis_angle, t = nets.pose(images[k], images[k + s])
             moved = float(np.linalg.norm(truth[k + s][:3, 3] - truth[k][:3, 3]))
             pairs.append((float(t.norm()), moved))
+            if s == 1:
+                # PoseNet gives T_b_a (frame k's points in frame k+1's camera)
+                relative = np.linalg.inv(truth[k + 1]) @ truth[k]
+                true_aa = matrix_to_axis_angle(torch.from_numpy(relative[:3, :3]))
+                rotations.append((axis_angle[0].double().numpy(), true_aa.numpy()))
         p = np.array(pairs)
         predicted += list(p[:, 0])
         actual += list(p[:, 1])
@@ -75,8 +86,17 @@ def measure(nets: Any, frames: list[Any]) -> dict[str, Any]:
     still = [float(nets.pose(x, x)[1].norm()) for x in images[::3]]
     pred, true = np.array(predicted), np.array(actual)
     corr = float(np.corrcoef(pred, true)[0, 1]) if pred.std() > 0 and true.std() > 0 else None
+    rot_pred = np.degrees(np.stack([r[0] for r in rotations]))
+    rot_true = np.degrees(np.stack([r[1] for r in rotations]))
     return {
         "frames": len(frames),
+        "scale_s1": per_stride["1"]["predicted_m"] / per_stride["1"]["true_m"],
+        "rotation_s1_deg": {
+            "axes": "camera x (pitch), y (yaw), z (roll)",
+            "predicted_mean": rot_pred.mean(0).tolist(),
+            "true_mean": rot_true.mean(0).tolist(),
+            "mean_abs_error": np.abs(rot_pred - rot_true).mean(0).tolist(),
+        },
         "per_stride": per_stride,
         "translation_norm_corr": corr,
         "predicted_std_m": float(pred.std()),
@@ -110,7 +130,9 @@ def main() -> int:
             print(
                 f"{checkpoint} {name}: {strides}; corr "
                 f"{'n/a' if corr is None else f'{corr:.2f}'}; a frame with itself "
-                f"{row['still_translation_m']:.2f} m",
+                f"{row['still_translation_m']:.2f} m; scale at s=1 {row['scale_s1']:.2f}; "
+                f"mean yaw at s=1 {row['rotation_s1_deg']['predicted_mean'][1]:+.3f} deg "
+                f"(true {row['rotation_s1_deg']['true_mean'][1]:+.3f})",
                 flush=True,
             )
         result[checkpoint] = entry
