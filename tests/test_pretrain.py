@@ -247,6 +247,27 @@ def test_randomisation_off_is_bit_identical_and_on_trains(tmp_path: Path) -> Non
         PretrainConfig(randomisation="strong")
 
 
+def test_source_sequences_get_the_preset_s_camera_and_layout() -> None:
+    from covio.pretrain import synthetic_sequences
+    from covio.synth import load_domain
+    from covio.synth.randomise import preset, randomise_camera, randomise_layout
+
+    def configs(name: str | None) -> list:
+        config = dataclasses.replace(TINY, randomisation=name, domains=["sunny_city"], seeds=[4, 5])
+        return [s.config for s in synthetic_sequences(config)]
+
+    base = load_domain("sunny_city")
+    full, layout, plain = configs("full"), configs("full-layout"), configs(None)
+    camera = preset("full").camera
+    assert plain == [base, base]
+    assert full == [randomise_camera(base, camera, s) for s in (4, 5)]
+    assert layout == [
+        randomise_layout(randomise_camera(base, camera, s), preset("full-layout").layout, s)
+        for s in (4, 5)
+    ]
+    assert [c.road.width_m for c in layout] != [c.road.width_m for c in full]
+
+
 def test_randomisation_draws_once_per_triplet_noise_per_frame() -> None:
     from covio.batch import TripletBatch
     from covio.pretrain import _randomise

@@ -99,15 +99,17 @@ class PretrainConfig:
             (:mod:`covio.native`; default; float32 on the CPU, else the torch kernels).
         loss: the loss's weights and settings.
         randomisation: domain randomisation preset (:mod:`covio.synth.randomise`: ``none``,
-            ``photometric``, ``full``; ``None`` = ``none``, today's training bit for bit). Its
+            ``photometric``, ``full``, ``full-layout``; ``None`` = ``none``, today's training
+            bit for bit). Its
             image part is applied to the source images of every training triplet before
             everything else (so the loss compares, and the networks see, randomised images;
             colour jitter and flips come on top): one draw of exposure, gamma, white balance,
             blur, vignetting and greyscale per triplet — the three frames come from one
             camera — and sensor noise drawn per frame. Its camera part (``full``) draws the
             camera height, pitch and field of view of each synthetic source sequence from its
-            seed (:func:`synthetic_sequences`). The draws come from the run's seeded generator:
-            deterministic, and resumed runs continue them.
+            seed (:func:`synthetic_sequences`), its layout part (``full-layout``) the scale of
+            the sequence's street across (road width, setbacks). The draws come from the run's
+            seeded generator: deterministic, and resumed runs continue them.
         init_from: start from this checkpoint's weights (any :func:`load_checkpoint` path, a
             ``.covz`` file or ``shipped``) instead of random or ImageNet weights: a fine-tuning
             stage, e.g. at a higher resolution (the networks are fully convolutional; its
@@ -291,9 +293,14 @@ def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:
     from covio.synth import SyntheticSequence
     from covio.synth.randomise import DomainRandomisation, preset
 
-    camera = preset(config.randomisation).camera if config.randomisation else None
-    # Only the camera here: the image part is drawn per training triplet (see _randomise).
-    randomisation = None if camera is None else DomainRandomisation(camera=camera)
+    chosen = preset(config.randomisation) if config.randomisation else None
+    # Only the camera and layout here: the image part is drawn per training triplet (see
+    # _randomise).
+    randomisation = (
+        None
+        if chosen is None or (chosen.camera is None and chosen.layout is None)
+        else DomainRandomisation(camera=chosen.camera, layout=chosen.layout)
+    )
     return [
         SyntheticSequence(
             d,

@@ -14,6 +14,7 @@ from covio.synth.randomise import (
     CameraRandomisation,
     DomainRandomisation,
     ImageParams,
+    LayoutRandomisation,
     Randomisation,
     apply_image_params,
     draw_image_params,
@@ -21,6 +22,7 @@ from covio.synth.randomise import (
     preset,
     randomise_camera,
     randomise_image,
+    randomise_layout,
 )
 
 H, W = 64, 192
@@ -264,3 +266,73 @@ def test_cli_synth_randomise_writes_randomised_frames(tmp_path) -> None:
     np.testing.assert_array_equal(back[2].image, direct[2].image)
     np.testing.assert_allclose(back[2].intrinsics, direct.intrinsics, rtol=1e-6)
     assert "randomisation" in (tmp_path / "sequences" / "00" / "covio.yaml").read_text()
+
+
+def _lateral(domain) -> list[float]:
+    return [
+        domain.road.width_m,
+        domain.road.lane_offset_m,
+        domain.road.verge_width_m,
+        *domain.buildings.setback_m,
+        *domain.walls.setback_m,
+        *domain.trees.setback_m,
+        *domain.boulders.setback_m,
+        domain.poles.offset_m,
+    ]
+
+
+def test_layout_scales_every_lateral_distance_by_one_factor_drawn_from_the_seed() -> None:
+    domain = load_domain("sunny_city")
+    config = LayoutRandomisation()
+    factors = []
+    for seed in range(30):
+        drawn = randomise_layout(domain, config, seed)
+        f = drawn.road.width_m / domain.road.width_m
+        factors.append(f)
+        assert config.lateral_scale_range[0] <= f <= config.lateral_scale_range[1]
+        np.testing.assert_allclose(_lateral(drawn), np.array(_lateral(domain)) * f, rtol=1e-12)
+        # Only lateral distances: heights, lengths, the camera and the look stay.
+        assert drawn.buildings.height_m == domain.buildings.height_m
+        assert drawn.buildings.length_m == domain.buildings.length_m
+        assert drawn.camera == domain.camera and drawn.lighting == domain.lighting
+        assert drawn.road.asphalt == domain.road.asphalt
+        # The draw is u = default_rng([seed, 6]).random(), mapped onto the range.
+        u = np.random.default_rng([seed, 6]).random()
+        assert f == pytest.approx(0.6 + 0.7 * u, rel=1e-12)
+    assert randomise_layout(domain, config, 7) == randomise_layout(domain, config, 7)
+    assert len(set(factors)) == 30
+
+
+def test_layout_ranges_are_validated() -> None:
+    with pytest.raises(ValueError, match="lateral_scale_range"):
+        LayoutRandomisation(lateral_scale_range=(1.3, 0.6))
+    with pytest.raises(ValueError, match="lateral_scale_range"):
+        LayoutRandomisation(lateral_scale_range=(0.0, 1.0))
+    # A factor that would leave no road fails with the field's name.
+    with pytest.raises(ValueError, match="width_m"):
+        randomise_layout(load_domain("sunny_city"), LayoutRandomisation((0.1, 0.1)), 0)
+
+
+def test_a_narrower_layout_brings_the_scene_nearer_and_factor_one_changes_nothing() -> None:
+    def sequence(f: float | None) -> SyntheticSequence:
+        layout = None if f is None else DomainRandomisation(layout=LayoutRandomisation((f, f)))
+        return SyntheticSequence("sunny_city", 4, 32, 96, seed=3, randomisation=layout)
+
+    plain, same, narrow = sequence(None), sequence(1.0), sequence(0.6)
+    assert np.array_equal(same[2].image, plain[2].image)
+    assert not np.array_equal(narrow[2].image, plain[2].image)
+    # The side columns (buildings) are nearer: depth from the renderer's ground truth.
+    sides = np.r_[0:12, 84:96]
+    near = np.median(np.asarray(narrow[2].depth)[:, sides])
+    far = np.median(np.asarray(plain[2].depth)[:, sides])
+    assert near < 0.85 * far
+    assert narrow.metadata()["randomisation"]["layout"] == {"lateral_scale_range": (0.6, 0.6)}
+
+
+def test_full_layout_preset_keeps_full_s_camera_and_adds_the_layout() -> None:
+    full = SyntheticSequence("desert_road", 3, 32, 96, seed=4, randomisation=preset("full"))
+    both = SyntheticSequence("desert_road", 3, 32, 96, seed=4, randomisation=preset("full-layout"))
+    assert both.config.camera == full.config.camera
+    f = both.config.road.width_m / full.config.road.width_m
+    assert f != 1.0
+    assert randomise_layout(full.config, LayoutRandomisation(), 4) == both.config

@@ -144,12 +144,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--randomise",
         default="none",
-        choices=["none", "photometric", "full"],
+        choices=["none", "photometric", "full", "full-layout"],
         metavar="PRESET",
         help="domain randomisation of the training triplets: none (default), photometric "
         "(exposure, gamma, white balance, blur, vignetting, greyscale per triplet, noise per "
-        "frame) or full (photometric + camera height, pitch, field of view per synthetic "
-        "sequence); see covio.synth.randomise",
+        "frame), full (photometric + camera height, pitch, field of view per synthetic "
+        "sequence) or full-layout (full + the street's lateral scale: road width and setbacks, "
+        "per sequence); see covio.synth.randomise",
     )
     parser.add_argument(
         "--source",

@@ -38,8 +38,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="PRESET",
         help="domain randomisation (covio.synth.randomise): none (default), photometric "
         "(exposure, gamma, white balance, noise, blur, vignetting, grey in half the frames; per "
-        "frame) or full (photometric + camera height, pitch and field of view drawn from the "
-        "seed); without a value: full",
+        "frame), full (photometric + camera height, pitch and field of view drawn from the "
+        "seed) or full-layout (full + the street's width and setbacks scaled by a factor drawn "
+        "from the seed); without a value: full",
     )
     p.add_argument("--sequence-id", default="00", help="KITTI sequence id to write (default 00)")
     add_output_folder_option(p, required=False, help="dataset root to write into")

@@ -44,8 +44,21 @@ included) and horizontal field of view ``~ U(hfov_deg_range)`` (the intrinsics f
 :func:`covio.synth.synthetic_intrinsics`). It returns the domain with its ``camera`` replaced,
 so ``covio.yaml`` records the drawn camera.
 
+Layout effects (:class:`LayoutRandomisation`, :func:`randomise_layout`)
+-----------------------------------------------------------------------
+Per sequence, from ``numpy.random.default_rng([seed, 6])`` (another stream of its own): one
+factor ``f ~ U(lateral_scale_range)`` multiplies every lateral distance of the scene — the road
+width, the vehicle's lane offset, the verge, the setbacks of buildings, walls, trees and
+boulders and the poles' offset beyond the road edge — so the street gets narrower or wider as a
+whole (nothing moves into the road); heights and lengths along the road stay. A monocular
+network reads metric motion partly from how near the scene usually is: trained on one layout it
+over-reads the motion in a narrower street (a sunny_city drive with the lateral distances × 0.6
+reads 1.34× its motion with the previous shipped model, × 1.0 reads 0.99×), as on KITTI's
+streets lined with parked cars. Drawing the layout per sequence takes that cue away.
+
 Presets (:func:`preset`): ``none`` (nothing), ``photometric`` (all image effects, greyscale in
-half of the images), ``full`` (``photometric`` and the camera).
+half of the images), ``full`` (``photometric`` and the camera), ``full-layout`` (``full`` and
+the layout).
 """
 
 from __future__ import annotations
@@ -55,13 +68,14 @@ from typing import Any
 
 import numpy as np
 
-from covio.synth.domains import CameraConfig, DomainConfig
+from covio.synth.domains import CameraConfig, DomainConfig, RoadConfig
 
 __all__ = [
     "PRESETS",
     "CameraRandomisation",
     "DomainRandomisation",
     "ImageParams",
+    "LayoutRandomisation",
     "Randomisation",
     "apply_image_params",
     "draw_image_params",
@@ -69,6 +83,7 @@ __all__ = [
     "preset",
     "randomise_camera",
     "randomise_image",
+    "randomise_layout",
 ]
 
 Range = tuple[float, float]
@@ -322,16 +337,72 @@ def randomise_camera(domain: DomainConfig, config: CameraRandomisation, seed: in
 
 
 @dataclass(frozen=True)
+class LayoutRandomisation:
+    """Per-sequence scene layout (see the module docstring).
+
+    Attributes:
+        lateral_scale_range: the factor on every lateral distance of the scene.
+    """
+
+    lateral_scale_range: Range = (0.6, 1.3)
+
+    def __post_init__(self) -> None:
+        _check_range("lateral_scale_range", self.lateral_scale_range, 0.05)
+        if self.lateral_scale_range[1] > 20:
+            raise ValueError("lateral_scale_range must lie in [0.05, 20]")
+
+
+def _scaled(pair: tuple[float, float], f: float) -> tuple[float, float]:
+    return (pair[0] * f, pair[1] * f)
+
+
+def randomise_layout(domain: DomainConfig, config: LayoutRandomisation, seed: int) -> DomainConfig:
+    """``domain`` with every lateral distance times ``f ~ U(config.lateral_scale_range)`` drawn
+    from ``default_rng([seed, 6])`` (the road width, lane offset, verge, the setbacks of
+    buildings, walls, trees and boulders, the poles' offset)."""
+    u = float(np.random.default_rng([int(seed), 6]).random())
+    lo, hi = config.lateral_scale_range
+    f = lo + (hi - lo) * u
+    road = RoadConfig.model_validate(  # validated: a road must stay wider than 2 m
+        {
+            **domain.road.model_dump(),
+            "width_m": domain.road.width_m * f,
+            "lane_offset_m": domain.road.lane_offset_m * f,
+            "verge_width_m": domain.road.verge_width_m * f,
+        }
+    )
+    update: dict[str, Any] = {
+        "road": road,
+        "buildings": domain.buildings.model_copy(
+            update={"setback_m": _scaled(domain.buildings.setback_m, f)}
+        ),
+        "walls": domain.walls.model_copy(update={"setback_m": _scaled(domain.walls.setback_m, f)}),
+        "trees": domain.trees.model_copy(update={"setback_m": _scaled(domain.trees.setback_m, f)}),
+        "boulders": domain.boulders.model_copy(
+            update={"setback_m": _scaled(domain.boulders.setback_m, f)}
+        ),
+        "poles": domain.poles.model_copy(update={"offset_m": domain.poles.offset_m * f}),
+    }
+    return domain.model_copy(update=update)
+
+
+@dataclass(frozen=True)
 class DomainRandomisation:
-    """What to randomise: ``image`` per frame, ``camera`` per sequence (``None``: nothing)."""
+    """What to randomise: ``image`` per frame, ``camera`` and ``layout`` per sequence (``None``:
+    nothing)."""
 
     image: Randomisation | None = None
     camera: CameraRandomisation | None = None
     name: str = field(default="custom", compare=False)
+    layout: LayoutRandomisation | None = None
 
     @property
     def enabled(self) -> bool:
-        return self.camera is not None or (self.image is not None and self.image.enabled)
+        return (
+            self.camera is not None
+            or self.layout is not None
+            or (self.image is not None and self.image.enabled)
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready (for ``covio.yaml`` and run configs)."""
@@ -339,6 +410,7 @@ class DomainRandomisation:
             "name": self.name,
             "image": None if self.image is None else asdict(self.image),
             "camera": None if self.camera is None else asdict(self.camera),
+            "layout": None if self.layout is None else asdict(self.layout),
         }
 
 
@@ -356,11 +428,18 @@ PRESETS: dict[str, DomainRandomisation] = {
     "none": DomainRandomisation(name="none"),
     "photometric": DomainRandomisation(image=_PHOTOMETRIC, name="photometric"),
     "full": DomainRandomisation(image=_PHOTOMETRIC, camera=CameraRandomisation(), name="full"),
+    "full-layout": DomainRandomisation(
+        image=_PHOTOMETRIC,
+        camera=CameraRandomisation(),
+        layout=LayoutRandomisation(),
+        name="full-layout",
+    ),
 }
 
 
 def preset(name: str) -> DomainRandomisation:
-    """A named preset: ``none``, ``photometric`` or ``full`` (see the module docstring)."""
+    """A named preset: ``none``, ``photometric``, ``full`` or ``full-layout`` (see the module
+    docstring)."""
     if name not in PRESETS:
         raise ValueError(f"unknown randomisation preset {name!r}; choose from {', '.join(PRESETS)}")
     return PRESETS[name]

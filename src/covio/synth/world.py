@@ -10,7 +10,12 @@ import numpy as np
 from covio.data.frame import Frame, FrameList, Sequence
 from covio.data.imu import ImuStream, split_imu_by_frames
 from covio.synth.domains import DomainConfig, load_domain
-from covio.synth.randomise import DomainRandomisation, randomise_camera, randomise_image
+from covio.synth.randomise import (
+    DomainRandomisation,
+    randomise_camera,
+    randomise_image,
+    randomise_layout,
+)
 from covio.synth.render import render_view
 from covio.synth.scene import build_scene
 from covio.synth.trajectory import make_drive
@@ -38,8 +43,9 @@ class SyntheticSequence(Sequence):
         cache_size: rendered frames kept in memory (triplets reuse frames).
         randomisation: domain randomisation (:mod:`covio.synth.randomise`): its ``camera``
             replaces the domain's camera height, pitch and field of view with values drawn from
-            ``seed`` (``self.config`` is the drawn domain); its ``image`` randomises each
-            rendered frame (generator ``[seed, 5, index]``). ``None``: neither.
+            ``seed`` (``self.config`` is the drawn domain), its ``layout`` scales every lateral
+            distance of the scene by a factor drawn from ``seed``; its ``image`` randomises
+            each rendered frame (generator ``[seed, 5, index]``). ``None``: none of them.
 
     Frames carry the image, intrinsics, IMU samples since the previous frame (speed,
     angular velocity, specific force; noisy as configured), the ground-truth pose and depth.
@@ -64,6 +70,8 @@ class SyntheticSequence(Sequence):
         self.randomisation = randomisation
         if randomisation is not None and randomisation.camera is not None:
             self.config = randomise_camera(self.config, randomisation.camera, int(seed))
+        if randomisation is not None and randomisation.layout is not None:
+            self.config = randomise_layout(self.config, randomisation.layout, int(seed))
         self.frames = int(frames)
         self.height, self.width, self.seed = int(height), int(width), int(seed)
         rate = self.config.camera.rate_hz
