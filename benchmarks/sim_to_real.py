@@ -11,11 +11,13 @@ the defaults) from the same pretrained weights (the shipped model, or ``--checkp
   the gate at 0 m (every frame kept, so that the learner adapts at all),
 
 and writes t_err, r_err, ATE and RPE per mode and dataset to
-``benchmarks/results/sim_to_real.json`` (printed too), plus, per dataset, the input image and the
-colourised disparity (matplotlib ``magma``, near = bright) of 4 frames from the pretrained model
-and after CoVIO's run, to ``benchmarks/results/sim_to_real/``::
+``benchmarks/results/sim_to_real.json`` (``--out``; printed too), plus, per dataset, the input
+image and the colourised disparity (matplotlib ``magma``, near = bright) of 4 frames from the
+pretrained model and after CoVIO's run, to the folder named like ``--out`` without its suffix
+(``benchmarks/results/sim_to_real/``; ``--pictures`` chooses another)::
 
-    .venv/bin/python benchmarks/sim_to_real.py [--checkpoint DIR] [--kitti DIR] [--euroc DIR]
+    .venv/bin/python benchmarks/sim_to_real.py [--checkpoint DIR] [--kitti DIR] [--euroc DIR] \
+        [--out FILE.json] [--pictures DIR]
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ from covio.io import atomic_write_text
 
 HERE = Path(__file__).resolve().parent
 RESULTS = HERE / "results" / "sim_to_real.json"
-PICTURES = HERE / "results" / "sim_to_real"
 SHARED = HERE.parents[1] / "shared" / "data"
 MODES: dict[str, dict[str, Any]] = {
     "only-source": {"adapt": False},
@@ -66,27 +67,30 @@ def _open(kind: str, path: Path, height: int, width: int) -> Any:
     return FrameList([sequence[i] for i in range(len(sequence))], f"{kind}_excerpt")
 
 
-def _depth_pictures(nets: Any, frames: Any, picks: list[int], tag: str, dataset: str) -> list[str]:
+def _depth_pictures(
+    nets: Any, frames: Any, picks: list[int], tag: str, dataset: str, pictures: Path
+) -> list[str]:
     import torch
     from PIL import Image
 
     from covio.viewer.convert import colourise_disparity
 
-    PICTURES.mkdir(parents=True, exist_ok=True)
+    pictures.mkdir(parents=True, exist_ok=True)
     written = []
     nets.eval()
     for index in picks:
         image = frames[index].image
         name = f"{dataset}_{index:03d}"
-        image_path = PICTURES / f"{name}_image.png"
+        image_path = pictures / f"{name}_image.png"
         if not image_path.exists() or tag == "pretrained":
             Image.fromarray(image).save(image_path)
         x = torch.from_numpy(image).permute(2, 0, 1)[None].float() / 255.0
         with torch.no_grad():
             disparity = nets.disparities(x)[0][0, 0].numpy()
-        path = PICTURES / f"{name}_disp_{tag}.png"
+        path = pictures / f"{name}_disp_{tag}.png"
         Image.fromarray(colourise_disparity(disparity)).save(path)
-        written.append(str(path.relative_to(HERE)))
+        resolved = path.resolve()
+        written.append(str(resolved.relative_to(HERE) if resolved.is_relative_to(HERE) else path))
     return written
 
 
@@ -98,6 +102,7 @@ def run_dataset(
     out: dict[str, Any],
     min_distance_m: float = 0.2,
     key: str | None = None,
+    pictures: Path = HERE / "results" / "sim_to_real",
 ) -> None:
     from covio.online import Learner, OnlineConfig
     from covio.runs import run_learner_on, sequence_metrics
@@ -110,7 +115,9 @@ def run_dataset(
         "frames": len(frames),
         "lengths_m": list(lengths),
         "min_distance_m": min_distance_m,
-        "pictures": {"pretrained": _depth_pictures(source, frames, picks, "pretrained", kind)},
+        "pictures": {
+            "pretrained": _depth_pictures(source, frames, picks, "pretrained", kind, pictures)
+        },
         "modes": {},
     }
     gt = np.stack([f.pose for f in frames]) if all(f.pose is not None for f in frames) else None
@@ -136,7 +143,9 @@ def run_dataset(
         entry["modes"][mode] = row
         print(key or kind, mode, json.dumps(row), flush=True)
         if mode == "covio":
-            entry["pictures"]["covio"] = _depth_pictures(learner.nets, frames, picks, "covio", kind)
+            entry["pictures"]["covio"] = _depth_pictures(
+                learner.nets, frames, picks, "covio", kind, pictures
+            )
     out[key or kind] = entry
 
 
@@ -146,7 +155,15 @@ def main() -> int:
     parser.add_argument("--kitti", type=Path, default=SHARED / "kitti_odometry_excerpt")
     parser.add_argument("--euroc", type=Path, default=SHARED / "euroc_v1_01_excerpt")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--pictures",
+        type=Path,
+        default=None,
+        help="folder for the depth pictures (default: --out without its suffix, i.e. "
+        "results/sim_to_real/ beside results/sim_to_real.json)",
+    )
     args = parser.parse_args()
+    pictures = args.pictures or args.out.with_suffix("")
     import torch
 
     torch.manual_seed(0)
@@ -179,9 +196,9 @@ def main() -> int:
         if not path.is_dir():
             results[kind] = {"skipped": f"not present: {path}"}
             continue
-        run_dataset(source, kind, path, lengths, results)
+        run_dataset(source, kind, path, lengths, results, pictures=pictures)
         if kind == "euroc":  # the excerpt moves ~3 mm: keep every frame so that CoVIO learns
-            run_dataset(source, kind, path, lengths, results, 0.0, "euroc_every_frame")
+            run_dataset(source, kind, path, lengths, results, 0.0, "euroc_every_frame", pictures)
         atomic_write_text(
             args.out, json.dumps(results, indent=2) + "\n"
         )  # kept if a later part fails
