@@ -291,16 +291,13 @@ def _load_initial_weights(nets: Networks, path: str) -> None:
 def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:
     """The synthetic source sequences named by ``config`` (rendered at network resolution)."""
     from covio.synth import SyntheticSequence
-    from covio.synth.randomise import DomainRandomisation, preset
+    from covio.synth.randomise import preset
 
+    # The preset's per-sequence parts (camera, layout) here; its image part is drawn per
+    # training triplet instead (see _randomise).
     chosen = preset(config.randomisation) if config.randomisation else None
-    # Only the camera and layout here: the image part is drawn per training triplet (see
-    # _randomise).
-    randomisation = (
-        None
-        if chosen is None or (chosen.camera is None and chosen.layout is None)
-        else DomainRandomisation(camera=chosen.camera, layout=chosen.layout)
-    )
+    per_sequence = None if chosen is None else dataclasses.replace(chosen, image=None)
+    randomisation = per_sequence if per_sequence is not None and per_sequence.enabled else None
     return [
         SyntheticSequence(
             d,

@@ -20,6 +20,7 @@ from covio.data.sources import detect_format
 from covio.losses import LossConfig
 from covio.pretrain import PretrainConfig, pretrain
 from covio.specs import open_sequences
+from covio.synth.randomise import PRESETS
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -144,7 +145,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--randomise",
         default="none",
-        choices=["none", "photometric", "full", "full-layout"],
+        choices=list(PRESETS),
         metavar="PRESET",
         help="domain randomisation of the training triplets: none (default), photometric "
         "(exposure, gamma, white balance, blur, vignetting, greyscale per triplet, noise per "
