@@ -53,7 +53,7 @@ boulders and the poles' offset beyond the road edge — so the street gets narro
 whole (nothing moves into the road); heights and lengths along the road stay. A monocular
 network reads metric motion partly from how near the scene usually is: trained on one layout it
 over-reads the motion in a narrower street (a sunny_city drive with the lateral distances × 0.6
-reads 1.34× its motion with the previous shipped model, × 1.0 reads 0.99×), as on KITTI's
+reads 1.34× its motion with the shipped model, × 1.0 reads 0.99×), as on KITTI's
 streets lined with parked cars. Drawing the layout per sequence takes that cue away.
 
 Presets (:func:`preset`): ``none`` (nothing), ``photometric`` (all image effects, greyscale in
@@ -373,16 +373,11 @@ def randomise_layout(domain: DomainConfig, config: LayoutRandomisation, seed: in
     )
     update: dict[str, Any] = {
         "road": road,
-        "buildings": domain.buildings.model_copy(
-            update={"setback_m": _scaled(domain.buildings.setback_m, f)}
-        ),
-        "walls": domain.walls.model_copy(update={"setback_m": _scaled(domain.walls.setback_m, f)}),
-        "trees": domain.trees.model_copy(update={"setback_m": _scaled(domain.trees.setback_m, f)}),
-        "boulders": domain.boulders.model_copy(
-            update={"setback_m": _scaled(domain.boulders.setback_m, f)}
-        ),
         "poles": domain.poles.model_copy(update={"offset_m": domain.poles.offset_m * f}),
     }
+    for name in ("buildings", "walls", "trees", "boulders"):
+        part = getattr(domain, name)
+        update[name] = part.model_copy(update={"setback_m": _scaled(part.setback_m, f)})
     return domain.model_copy(update=update)
 
 
