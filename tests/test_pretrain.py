@@ -417,3 +417,88 @@ def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_p
     with open(tmp_path / "run" / "pose_warmup.csv") as f:
         logged = list(csv.DictReader(f))
     assert [int(r["step"]) for r in logged] == [1, 2, 3]
+
+
+@pytest.mark.slow
+def test_still_pairs_add_a_frame_with_itself_at_zero_speed(tmp_path: Path) -> None:
+    torch.set_num_threads(1)
+    import csv
+
+    from covio.models.bundle import ModelConfig, Networks
+    from covio.pretrain import TripletDataset, TripletForward, evaluate
+
+    # The forward pass: the moving pairs as without still pairs, plus (centre, centre).
+    torch.manual_seed(0)
+    nets = Networks(ModelConfig(height=64, width=64)).eval()
+    sequence = synth.SyntheticSequence("sunny_city", frames=10, height=64, width=64, seed=2)
+    dataset = TripletDataset([sequence], 64, 64)
+    images = dataset.batch([0, 1]).network_images
+    with torch.no_grad():
+        plain = TripletForward(nets)(images)
+        with_still = TripletForward(nets, still_pairs=True)(images)
+        _, t_still = nets.pose(images[:, 1], images[:, 1])
+    assert plain[3] is None and with_still[3] is not None
+    for a, b in zip(plain[0], with_still[0], strict=True):  # disparities, per scale
+        torch.testing.assert_close(a, b)
+    for a, b in zip(plain[1:3], with_still[1:3], strict=True):  # rotation, translation
+        torch.testing.assert_close(a, b)
+    torch.testing.assert_close(with_still[3][:, 0], t_still)
+
+    # In pretraining: the logged loss is the triplet loss plus λ · mean ‖t_still‖; off (the
+    # paper's loss) the column reads 0 and the loss is the triplet loss alone. What it is for:
+    # the same short run with still pairs reads less motion for a frame with itself (λ = 1
+    # here, so that 8 steps show it: measured 0.51 m against 0.77 m).
+    from covio.losses import LossConfig
+
+    source = [synth.SyntheticSequence("sunny_city", frames=14, height=64, width=64, seed=0)]
+    config = dataclasses.replace(
+        TINY,
+        height=64,
+        width=64,
+        learning_rate=1e-3,
+        epochs=2,
+        max_steps_per_epoch=4,
+        loss=LossConfig(velocity_weight=1.0),
+    )
+
+    def run(still_pairs: bool) -> tuple[list[dict[str, str]], list[float], float]:
+        totals: list[float] = []
+        name = f"still_{still_pairs}"
+        trained = pretrain(
+            dataclasses.replace(config, still_pairs=still_pairs),
+            tmp_path / name,
+            sequences=source,
+            progress=False,
+            on_step=lambda _, t: totals.append(t.total.item()),
+        )
+        with open(tmp_path / name / "log.csv") as f:
+            rows = list(csv.DictReader(f))
+        return rows, totals, evaluate(trained, dataset)["pose_still_translation_m"]
+
+    rows, totals, with_pairs = run(True)
+    assert len(rows) == len(totals) == 8
+    for row, total in zip(rows, totals, strict=True):
+        assert float(row["still"]) > 0
+        expected = total + config.loss.velocity_weight * float(row["still"])
+        assert float(row["loss"]) == pytest.approx(expected, rel=1e-5)
+    rows, totals, without = run(False)
+    assert [float(r["still"]) for r in rows] == [0.0] * 8
+    assert [float(r["loss"]) for r in rows] == pytest.approx(totals, rel=1e-6)
+    assert with_pairs < 0.85 * without, (with_pairs, without)
+
+
+def test_log_written_before_a_column_was_added_gets_it_empty(tmp_path: Path) -> None:
+    import csv
+
+    from covio.pretrain import LOG_FIELDS, _append_log
+
+    old = tmp_path / "log.csv"
+    old.write_text(
+        "epoch,step,loss,photometric,smoothness,velocity,lr,seconds\n1,1,0.5,0.4,0.1,0.2,0.0001,1.5\n"
+    )
+    _append_log(old, [{k: 2 for k in LOG_FIELDS}])
+    with open(old, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == LOG_FIELDS
+    assert rows[0]["still"] == "" and rows[0]["loss"] == "0.5" and rows[0]["seconds"] == "1.5"
+    assert rows[1]["still"] == "2"

@@ -64,7 +64,17 @@ __all__ = [
     "pretrain",
 ]
 
-LOG_FIELDS = ["epoch", "step", "loss", "photometric", "smoothness", "velocity", "lr", "seconds"]
+LOG_FIELDS = [
+    "epoch",
+    "step",
+    "loss",
+    "photometric",
+    "smoothness",
+    "velocity",
+    "still",
+    "lr",
+    "seconds",
+]
 
 
 @dataclass(frozen=True)
@@ -134,6 +144,13 @@ class PretrainConfig:
             the truth on sunny_city / night_city / forest_road / the KITTI excerpt): 300 joint
             steps left it there (0.39 / 0.08 / −0.14 / −0.01); 300 warm-up steps before the
             same 300 joint steps took PoseNet out of it (0.67 / 0.51 / 0.71 / 0.83).
+        still_pairs: in every joint step PoseNet also sees each centre frame paired with
+            itself (a vehicle standing still) and pays the velocity loss against 0 for it,
+            with the same weight λ (the ``still`` column of ``log.csv``; the warm-up's still
+            pairs, kept through the joint training). Off by default (the paper's loss). The
+            0.2 m keyframe rule leaves no standing vehicle in the training triplets, and a
+            PoseNet that never saw one reads 0.6–0.9 m for a frame paired with itself
+            (``benchmarks/posenet_motion.py``): an offset that every reading carries.
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -167,6 +184,7 @@ class PretrainConfig:
     init_from: str | None = None
     strides: tuple[int, ...] = (1,)
     pose_warmup_steps: int = 500
+    still_pairs: bool = False
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
@@ -314,28 +332,30 @@ def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:
 
 # ---------------------------------------------------------------- the model step
 class TripletForward(nn.Module):
-    """``forward(images (B, 3, 3, H, W))`` → disparities of the centre frames and the pose
-    parameters ``(B, 2, 3)`` of the pairs (previous, centre) and (centre, next).
+    """``forward(images (B, 3, 3, H, W))`` → disparities of the centre frames, the pose
+    parameters ``(B, 2, 3)`` of the pairs (previous, centre) and (centre, next), and the
+    translation ``(B, 1, 3)`` of the pair (centre, centre) (``still_pairs``; else ``None``).
 
-    A module with a ``forward`` so that DistributedDataParallel can wrap it; both pose pairs go
+    A module with a ``forward`` so that DistributedDataParallel can wrap it; all pose pairs go
     through the pose encoder in one call.
     """
 
-    def __init__(self, nets: Networks) -> None:
+    def __init__(self, nets: Networks, still_pairs: bool = False) -> None:
         super().__init__()
         self.nets = nets
+        self.still_pairs = still_pairs
 
-    def forward(self, images: Tensor) -> tuple[list[Tensor], Tensor, Tensor]:
+    def forward(self, images: Tensor) -> tuple[list[Tensor], Tensor, Tensor, Tensor | None]:
         b = images.shape[0]
         disps = self.nets.disparities(images[:, 1])
-        first = torch.cat([images[:, 0], images[:, 1]], 0)
-        second = torch.cat([images[:, 1], images[:, 2]], 0)
-        axis_angle, translation = self.nets.pose(first, second)
-        return (
-            disps,
-            axis_angle.reshape(2, b, 3).transpose(0, 1),
-            translation.reshape(2, b, 3).transpose(0, 1),
-        )
+        first = [images[:, 0], images[:, 1]] + ([images[:, 1]] if self.still_pairs else [])
+        second = [images[:, 1], images[:, 2]] + ([images[:, 1]] if self.still_pairs else [])
+        axis_angle, translation = self.nets.pose(torch.cat(first, 0), torch.cat(second, 0))
+        pairs = len(first)
+        axis_angle = axis_angle.reshape(pairs, b, 3).transpose(0, 1)
+        translation = translation.reshape(pairs, b, 3).transpose(0, 1)
+        still = translation[:, 2:] if self.still_pairs else None
+        return disps, axis_angle[:, :2], translation[:, :2], still
 
 
 def _randomise(
@@ -512,7 +532,7 @@ def pretrain(
                 atomic_write_text(
                     run_dir / "pose_warmup.csv", _csv_text(rows, ["step", "velocity", "seconds"])
                 )
-        model: nn.Module = TripletForward(nets)
+        model: nn.Module = TripletForward(nets, config.still_pairs)
         if world > 1:
             model = nn.parallel.DistributedDataParallel(
                 model, device_ids=[device.index] if device.type == "cuda" else None
@@ -682,7 +702,7 @@ def _train_epoch(
         indices = share[step * config.batch_size : (step + 1) * config.batch_size]
         batch = _augment(dataset.batch(indices), config, generator).to(device)
         with autocast(config.precision, device):
-            disps, axis_angle, translation = model(batch.network_images)
+            disps, axis_angle, translation, still = model(batch.network_images)
         terms = self_supervised_loss(
             batch,
             disps,
@@ -694,21 +714,28 @@ def _train_epoch(
             compiled=config.compile_loss,
             native=config.native_loss,
         )
+        total = terms.total
+        still_loss = torch.zeros(())
+        if still is not None:  # a standing vehicle: the IMU reads 0
+            standing = torch.zeros(still.shape[:2], device=still.device)
+            still_loss = velocity_loss(still.float(), standing).mean()
+            total = total + config.loss.velocity_weight * still_loss
         optimizer.zero_grad(set_to_none=True)
         if scaler is None:
-            terms.total.backward()
+            total.backward()
             optimizer.step()
         else:  # fp16: scaled loss; the scaler skips a step whose gradients overflowed
-            scaler.scale(terms.total).backward()
+            scaler.scale(total).backward()
             scaler.step(optimizer)
             scaler.update()
         seconds = time.perf_counter() - t0
         global_step = epoch * steps + step + 1
         values = {
-            "loss": terms.total.item(),
+            "loss": total.item(),
             "photometric": terms.photometric.mean().item(),
             "smoothness": terms.smoothness.mean().item(),
             "velocity": terms.velocity.mean().item(),
+            "still": still_loss.item(),
         }
         for k, v in values.items():
             running[k] = v if k not in running else 0.9 * running[k] + 0.1 * v
@@ -744,8 +771,13 @@ def _csv_text(rows: list[dict[str, Any]], fields: list[str], header: bool = True
 
 
 def _append_log(path: Path, rows: list[dict[str, Any]]) -> None:
-    existing = path.read_text() if path.exists() else ""
-    atomic_write_text(path, existing + _csv_text(rows, LOG_FIELDS, header=not existing))
+    """Rows after those of ``path``, all under today's header (a log written before a column
+    was added gets it empty)."""
+    existing: list[dict[str, Any]] = []
+    if path.exists():
+        with open(path, newline="") as handle:
+            existing = list(csv.DictReader(handle))
+    atomic_write_text(path, _csv_text(existing + rows, LOG_FIELDS))
 
 
 def _trim_log(path: Path, epochs_done: int) -> None:
@@ -867,7 +899,7 @@ def evaluate(
     generator = torch.Generator().manual_seed(0)
     for start in range(0, n, batch_size):
         batch = dataset.batch(range(start, min(n, start + batch_size))).to(device)
-        disps, axis_angle, translation = forward(batch.images)
+        disps, axis_angle, translation, _ = forward(batch.images)
         terms = self_supervised_loss(
             batch,
             disps,

@@ -126,6 +126,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "distances; default %(default)s; 0: none, the paper's schedule): keeps PoseNet from "
         "outputting the mean speed whatever it sees (see covio.pretrain)",
     )
+    parser.add_argument(
+        "--still-pairs",
+        action="store_true",
+        help="in every joint step PoseNet also sees each centre frame with itself (a vehicle "
+        "standing still) and pays the velocity loss against 0 (default off, the paper's loss)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue RUN exactly")
     add_progress_option(parser)
@@ -205,6 +211,7 @@ def run(args: argparse.Namespace) -> int:
         init_from=args.init_from,
         strides=tuple(args.strides),
         pose_warmup_steps=args.pose_warmup_steps,
+        still_pairs=args.still_pairs,
     )
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
