@@ -126,7 +126,7 @@ def test_checkpoint_info_of_a_covz_file_and_the_shipped_model(tmp_path: Path) ->
     assert "format:      covz" in result.stdout and "96x64" in result.stdout
     result = covio("checkpoint", "info", "shipped", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    assert "format:      shipped" in result.stdout and "192x64" in result.stdout
+    assert "format:      shipped" in result.stdout and "320x96" in result.stdout
 
 
 @pytest.fixture(scope="module")

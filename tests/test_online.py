@@ -411,13 +411,19 @@ def test_shipped_model_is_small_and_loads():
     size = (Path(covio.pretrained.__file__).parent / SHIPPED).stat().st_size
     assert size <= 50 * 1024**2
     nets = load_shipped()
-    assert (nets.config.height, nets.config.width) == (64, 192)
+    assert (nets.config.height, nets.config.width) == (96, 320)
     metadata = shipped_metadata()
     assert metadata["pretrain"]["domains"] == ["sunny_city", "desert_road"]
-    assert metadata["pretrain"]["pose_warmup_steps"] == 1000
-    # fine-tuned from the previous shipped model, whose recipe the file keeps
-    assert metadata["init_from_model"]["file"] == "demo_sunny_city_192x64.covz"
-    assert metadata["init_from_model"]["metadata"]["pretrain"]["domains"] == ["sunny_city"]
+    assert metadata["pretrain"]["strides"] == [1] and metadata["pretrain"]["still_pairs"]
+    # Fine-tuned in stages; the file keeps each stage's recipe, back to the first one.
+    stages = []
+    while metadata is not None:
+        stages.append(metadata["pretrain"])
+        metadata = metadata.get("init_from_model", {}).get("metadata")
+    assert [(s["height"], s["width"]) for s in stages] == [(96, 320)] * 5 + [(64, 192)] * 2
+    assert stages[-1]["domains"] == ["sunny_city"] and stages[-1].get("init_from") is None
+    for stage in stages:  # the demo's and the experiments' targets stay out of the source set
+        assert not {"night_city", "forest_road", "snowy_road"} & set(stage["domains"])
 
 
 @pytest.mark.slow

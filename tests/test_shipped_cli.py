@@ -58,3 +58,51 @@ def test_checkpoint_shipped_works_in_every_command(tmp_path: Path, capsys) -> No
     pose = np.loadtxt(tmp_path / "i" / "pose.txt")
     assert pose.shape == (4, 4) and np.allclose(pose[3], [0, 0, 0, 1])
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_lineage_keeps_every_stage_s_recipe(tmp_path: Path, monkeypatch) -> None:
+    from covio.models.checkpoint import SHIPPED_NAME
+    from covio.pretrained import SHIPPED, lineage, load_covz, save_covz, shipped_metadata
+
+    nets = Networks(ModelConfig(height=64, width=64))
+    first = save_covz(nets, tmp_path / "first.covz", {"pretrain": {"stage": 1}}, preset=None)
+    second = save_checkpoint(
+        nets, tmp_path / "second", metadata={"pretrain": {"stage": 2, "init_from": str(first)}}
+    )
+    third = save_checkpoint(
+        nets, tmp_path / "third", metadata={"pretrain": {"stage": 3, "init_from": str(second)}}
+    )
+    meta = lineage({"pretrain": {"stage": 4, "init_from": str(third)}})
+    stages, node = [], meta
+    while node is not None:
+        stages.append(node["pretrain"]["stage"])
+        start = node.get("init_from_model")
+        if start is not None:
+            assert start["checkpoint"] == node["pretrain"]["init_from"]
+        node = None if start is None else start["metadata"]
+    assert stages == [4, 3, 2, 1]
+    # A start that is gone is kept by name; "shipped" is the file that ships now.
+    gone = lineage({"pretrain": {"init_from": str(tmp_path / "deleted")}})
+    assert gone["init_from_model"] == {"checkpoint": str(tmp_path / "deleted"), "metadata": None}
+    shipped = lineage({"pretrain": {"init_from": SHIPPED_NAME}})
+    assert shipped["init_from_model"] == {"file": SHIPPED, "metadata": shipped_metadata()}
+    assert lineage({"pretrain": {}}) == {"pretrain": {}}
+    # Through the pack command: the .covz file's metadata carry the chain.
+    monkeypatch.setattr(
+        "covio.pretrained.save_covz", lambda n, p, m: save_covz(n, p, m, preset=None)
+    )
+    from covio.pretrained import _main
+
+    packed = tmp_path / "packed.covz"
+    assert _main(["pack", str(third), str(packed)]) == 0
+    header_meta = json.loads((third / "covio.json").read_text())[
+        "metadata"
+    ]  # what the checkpoint itself says
+    from covio.pretrained import _read
+
+    stored = _read(packed.read_bytes(), str(packed))[0]["metadata"]
+    assert stored["pretrain"] == header_meta["pretrain"]
+    assert stored["init_from_model"]["metadata"]["init_from_model"]["metadata"]["pretrain"] == {
+        "stage": 1
+    }
+    assert load_covz(packed).config == nets.config

@@ -52,9 +52,9 @@ from covio.io import atomic_write_bytes
 from covio.models.bundle import ModelConfig, Networks
 from covio.models.checkpoint import SHIPPED_NAME, load_checkpoint, networks_from_state_dicts
 
-__all__ = ["SHIPPED", "load_covz", "load_shipped", "save_covz", "shipped_metadata"]
+__all__ = ["SHIPPED", "lineage", "load_covz", "load_shipped", "save_covz", "shipped_metadata"]
 
-SHIPPED = "sunny_desert_192x64.covz"
+SHIPPED = "sunny_desert_320x96.covz"
 MAGIC = b"COVZ1\n"
 
 
@@ -164,6 +164,36 @@ def shipped_metadata() -> dict[str, Any]:
     return dict(_read(_shipped_bytes(), SHIPPED)[0]["metadata"])
 
 
+def lineage(metadata: dict[str, Any], depth: int = 0) -> dict[str, Any]:
+    """``metadata`` (a checkpoint's, with its ``pretrain`` configuration) with the recipe of the
+    model its run started from under ``init_from_model``, and so on back to the first stage.
+
+    ``pretrain.init_from`` is followed: ``shipped`` gives the file that ships now and its
+    metadata (``"shipped"`` names whatever ships when the run starts: packing keeps the model
+    it meant), a ``.covz`` file its header's metadata, a checkpoint folder its ``covio.json``
+    (itself followed). A start that cannot be read any more is kept by name, with
+    ``"metadata": null``. Metadata that already hold ``init_from_model`` are left as they are.
+    """
+    out = dict(metadata)
+    init_from = out.get("pretrain", {}).get("init_from")
+    if init_from is None or "init_from_model" in out or depth > 50:
+        return out
+    if init_from == SHIPPED_NAME:
+        out["init_from_model"] = {"file": SHIPPED, "metadata": shipped_metadata()}
+        return out
+    start = Path(init_from)
+    parent: dict[str, Any] | None = None
+    if start.is_file() and start.suffix == ".covz":
+        parent = dict(_read(start.read_bytes(), str(start))[0]["metadata"])
+    elif (start / "covio.json").is_file():
+        parent = json.loads((start / "covio.json").read_text()).get("metadata", {})
+    out["init_from_model"] = {
+        "checkpoint": init_from,
+        "metadata": None if parent is None else lineage(parent, depth + 1),
+    }
+    return out
+
+
 def _main(argv: list[str]) -> int:
     if len(argv) != 3 or argv[0] != "pack":
         print("usage: python -m covio.pretrained pack CHECKPOINT OUT.covz", file=sys.stderr)
@@ -172,11 +202,7 @@ def _main(argv: list[str]) -> int:
     nets = load_checkpoint(checkpoint)
     meta_file = checkpoint / "covio.json"
     metadata = json.loads(meta_file.read_text()).get("metadata", {}) if meta_file.is_file() else {}
-    init_from = metadata.get("pretrain", {}).get("init_from")
-    if init_from == SHIPPED_NAME:
-        # "shipped" names whatever ships now: keep the recipe of the model it meant.
-        metadata["init_from_model"] = {"file": SHIPPED, "metadata": shipped_metadata()}
-    path = save_covz(nets, argv[2], {"source_checkpoint": str(checkpoint), **metadata})
+    path = save_covz(nets, argv[2], {"source_checkpoint": str(checkpoint), **lineage(metadata)})
     print(f"{path}: {path.stat().st_size / 1e6:.1f} MB")
     return 0
 
