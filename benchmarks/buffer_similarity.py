@@ -1,6 +1,7 @@
 """How similar are the offered triplets to the replay buffer, and what does θ = 0.95 admit?
 
-The shipped model (192×64, trained on ``sunny_city`` only) runs the learner with CoVIO's
+The shipped model (:mod:`covio.pretrained`, at its own resolution; the recorded results are
+from the first shipped model, 192×64, trained on ``sunny_city`` only) runs the learner with CoVIO's
 buffer defaults (N = 100, θ = 0.95, diversity eviction, b = 3) and ``update_cycles = 0`` on
 each sequence: the buffer decisions depend only on the frozen DepthNet encoder's features and
 on the gate, so the decoders' updates (c = 5 on a 2-core CPU is slow) change nothing here.
@@ -41,7 +42,7 @@ import torch
 
 from covio.io import atomic_write_text
 from covio.online import Learner, OnlineConfig
-from covio.pretrained import load_shipped
+from covio.pretrained import SHIPPED, load_shipped
 from covio.replay import (
     DiversitySelector,
     ReplayConfig,
@@ -219,7 +220,7 @@ def main() -> int:
             )
         chain[rule] = steps
     results = {
-        "model": "shipped (192x64, sunny_city)",
+        "model": f"shipped ({SHIPPED}, {width}x{height})",
         "learner": "OnlineConfig defaults (b=3, N=100, θ=0.95, diversity) with update_cycles=0",
         "threshold": THRESHOLD,
         "quantile_rule": f"median of the last {QUANTILE_WINDOW} offers' max cosine",

@@ -2,9 +2,9 @@
 without and with online adaptation.
 
 The model shipped with covio (:mod:`covio.pretrained`, pretrained on ``sunny_city`` and
-``desert_road`` at 192×64)
-runs on two target domains one after the other (default ``night_city`` then ``forest_road``,
-80 frames each at 10 Hz, rendered at 192×64), three times: only-source (no adaptation),
+``desert_road``, 320×96) runs on two target domains one after the other (default
+``night_city`` then ``forest_road``, 80 frames each at 10 Hz, rendered at the model's
+resolution), three times: only-source (no adaptation),
 no-replay (online adaptation of the current frame, b = 1, c = 5) and covio (with the diversity
 replay buffer, b = 3, c = 5, N = 100). The adapting modes carry their weights, optimiser and
 buffer from the first domain to the second; afterwards each final model is evaluated, frozen,

@@ -1,31 +1,34 @@
 """The model that ships with covio, and the compact file format that holds it.
 
-``sunny_desert_192x64.covz``: DepthNet + PoseNet (ResNet-18) pretrained with ``covio pretrain``
-on the synthetic ``sunny_city`` and ``desert_road`` domains at 192×64, in two stages. The
-first is the previous shipped model (``demo_sunny_city_192x64.covz``: 1240 steps of the
-paper's recipe on ``sunny_city``, from covio's head initialisation, no ImageNet weights; no
-PoseNet warm-up, which did not exist then)::
+``sunny_desert_320x96.covz``: DepthNet + PoseNet (ResNet-18) pretrained with ``covio pretrain``
+on the synthetic ``sunny_city`` and ``desert_road`` domains, in seven stages, the last five at
+320×96 (all in bfloat16 with the native loss kernels, batch 4; each stage starts from the
+previous one's last epoch; the seeds are new in every stage):
 
-    OMP_NUM_THREADS=2 covio pretrain --out outputs/pretrain_demo2 --domains sunny_city \\
-        --frames 200 --seeds 0 1 2 --height 64 --width 192 --epochs 10 --lr 1e-4 --lr-step 8 \\
-        --batch-size 4 --seed 0 --pose-warmup-steps 0
+1. 1240 steps of the paper's recipe on ``sunny_city`` at 192×64 from covio's head
+   initialisation (no ImageNet weights, no PoseNet warm-up): the first shipped model;
+2. 1000 PoseNet warm-up steps, then 8000 joint steps at 192×64 on six sequences of 140 frames
+   of each domain, ``--randomise full``, strides 1 2 3 (the second shipped model,
+   ``sunny_desert_192x64.covz``, now in the git history);
+3. at 320×96 on the same data: 300 warm-up steps, 3200 joint steps;
+4. 24 sequences × 60 frames per domain (seeds 10–33), horizontal flips p = 0.5, 2400 steps;
+5. ``--randomise full-layout`` (seeds 34–57), 2400 steps;
+6. ``--still-pairs`` (seeds 58–81), 2400 steps;
+7. ``--strides 1`` (the paper's: consecutive keyframes, the geometry CoVIO deploys on), still
+   pairs, seeds 82–105, 2088 steps::
 
-the second fine-tunes it (1000 PoseNet warm-up steps on the velocity loss, then 8000 joint
-steps on six sequences of each domain with full domain randomisation and triplets of strides
-1, 2, 3; bfloat16, compiled loss; 73 minutes on this 2-core machine)::
+    covio pretrain --init-from outputs/pretrain_320x96_d/checkpoints/epoch_003 --still-pairs \
+        --randomise full-layout --domains sunny_city desert_road --seeds $(seq 82 105) \
+        --frames 60 --strides 1 --flip-probability 0.5 --height 96 --width 320 --epochs 3 \
+        --max-steps-per-epoch 800 --lr-step-epochs 2 --learning-rate 1e-4 --batch-size 4 \
+        --precision bf16 --pose-warmup-steps 0 --seed 0 --out outputs/pretrain_320x96_e
+    python -m covio.pretrained pack outputs/pretrain_320x96_e/checkpoints/epoch_003 \
+        src/covio/pretrained/sunny_desert_320x96.covz
 
-    covio pretrain --init-from outputs/pretrain_demo2/checkpoints/epoch_010 \\
-        --domains sunny_city desert_road --seeds 0 1 2 3 4 5 \\
-        --frames 140 --strides 1 2 3 --randomise full --precision bf16 --compile-loss \\
-        --height 64 --width 192 --pose-warmup-steps 1000 --epochs 8 \\
-        --max-steps-per-epoch 1000 --lr-step-epochs 6 --out outputs/pretrain_sunny_desert
-    python -m covio.pretrained pack outputs/pretrain_sunny_desert/checkpoints/epoch_008 \\
-        src/covio/pretrained/sunny_desert_192x64.covz
-
-(the run itself said ``--init-from shipped`` while the first stage was the shipped model).
-Both stages' configurations are in the file's metadata (:func:`shipped_metadata`; the first
-under ``init_from_model``). ``night_city``, ``forest_road`` and ``snowy_road`` (the demo's and
-the experiments' targets) are not in the source set.
+Every stage's configuration is in the file's metadata (:func:`shipped_metadata`; each stage's
+start under ``init_from_model``, back to the first, :func:`lineage`); the README's "The shipped
+model" has each stage's measurements. ``night_city``, ``forest_road`` and ``snowy_road`` (the
+demo's and the experiments' targets) are in no stage's source set.
 
 The ``.covz`` format: the four state dicts in float16, each tensor's bytes split into their
 high and low byte planes (the high bytes — sign, exponent, top mantissa bits — compress well),
