@@ -1,7 +1,7 @@
 """Learning result on synthetic data: adaptation helps on a target domain, replay limits
 forgetting of an earlier one.
 
-Runs the demo experiment (``covio demo``: the shipped ``sunny_city`` model on two target
+Runs the demo experiment (``covio demo``: the shipped model on two target
 domains in sequence, only-source vs no-replay vs CoVIO; see :mod:`covio.cli.demo`) on seeds
 not used by the demo, and reports:
 

@@ -48,7 +48,7 @@ def shipped() -> Networks:
 
 @pytest.fixture(scope="module")
 def exported(shipped: Networks, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The shipped model (real weights, 320×96) exported at batch 1."""
+    """The shipped model (real weights, at its resolution) exported at batch 1."""
     out = tmp_path_factory.mktemp("onnx")
     export = export_onnx(shipped, out)
     assert worst_error(export.max_abs_error)[1] <= TOLERANCE
@@ -87,7 +87,11 @@ def test_onnx_records_opset_names_config_and_dynamic_batch(
         for tensor in model.graph.input:
             dims = tensor.type.tensor_type.shape.dim
             assert dims[0].dim_param == "batch"
-            assert [d.dim_value for d in dims[1:]] == [3, 96, 320]
+            assert [d.dim_value for d in dims[1:]] == [
+                3,
+                shipped.config.height,
+                shipped.config.width,
+            ]
         assert list(sidecar["files"][name]["outputs"]) == outputs
 
 
@@ -95,7 +99,8 @@ def test_onnx_pose_matrix_is_the_pose_vector(exported: Path) -> None:
     from covio.geometry import pose_vector_to_matrix
 
     nets = OnnxNetworks(exported)
-    a, b = np.random.default_rng(1).random((2, 2, 3, 96, 320), dtype=np.float32)
+    h, w = nets.config.height, nets.config.width
+    a, b = np.random.default_rng(1).random((2, 2, 3, h, w), dtype=np.float32)
     axis_angle, translation, T_b_a = nets.pose(a, b)
     expected = pose_vector_to_matrix(torch.from_numpy(axis_angle), torch.from_numpy(translation))
     np.testing.assert_allclose(T_b_a, expected.numpy(), atol=1e-6)
@@ -150,7 +155,7 @@ def test_infer_backends_give_the_same_outputs(
         for file in ("disparity.npy", "depth.npy"):
             torch_out = np.load(tmp_path / "t" / file)
             onnx_out = np.load(tmp_path / name / file)
-            assert onnx_out.shape == (96, 320)
+            assert onnx_out.shape == (shipped.config.height, shipped.config.width)
             # depth relative to itself (see check_onnx); the torch path runs channels-last
             rtol, atol = (TOLERANCE, 0.0) if file == "depth.npy" else (0.0, TOLERANCE)
             np.testing.assert_allclose(onnx_out, torch_out, rtol=rtol, atol=atol)

@@ -420,8 +420,8 @@ def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_p
 
 
 @pytest.mark.slow
+@pytest.mark.usefixtures("one_torch_thread")
 def test_still_pairs_add_a_frame_with_itself_at_zero_speed(tmp_path: Path) -> None:
-    torch.set_num_threads(1)
     import csv
 
     from covio.models.bundle import ModelConfig, Networks
@@ -447,17 +447,16 @@ def test_still_pairs_add_a_frame_with_itself_at_zero_speed(tmp_path: Path) -> No
     # In pretraining: the logged loss is the triplet loss plus λ · mean ‖t_still‖; off (the
     # paper's loss) the column reads 0 and the loss is the triplet loss alone. What it is for:
     # the same short run with still pairs reads less motion for a frame with itself (λ = 1
-    # here, so that 8 steps show it: measured 0.51 m against 0.77 m).
+    # here, so that 8 steps show it: measured 0.50 m against 0.67 m).
     from covio.losses import LossConfig
 
-    source = [synth.SyntheticSequence("sunny_city", frames=14, height=64, width=64, seed=0)]
+    source = [synth.SyntheticSequence("sunny_city", frames=20, height=64, width=64, seed=0)]
     config = dataclasses.replace(
         TINY,
         height=64,
         width=64,
         learning_rate=1e-3,
-        epochs=2,
-        max_steps_per_epoch=4,
+        max_steps_per_epoch=8,
         loss=LossConfig(velocity_weight=1.0),
     )
 
@@ -502,3 +501,19 @@ def test_log_written_before_a_column_was_added_gets_it_empty(tmp_path: Path) -> 
     assert list(rows[0]) == LOG_FIELDS
     assert rows[0]["still"] == "" and rows[0]["loss"] == "0.5" and rows[0]["seconds"] == "1.5"
     assert rows[1]["still"] == "2"
+
+
+def test_a_run_from_shipped_records_which_file_that_was(tmp_path: Path) -> None:
+    import json
+
+    from covio.pretrained import SHIPPED
+
+    config = dataclasses.replace(TINY, init_from="shipped", max_steps_per_epoch=1)
+    pretrain(config, tmp_path / "run", progress=False)
+    meta = json.loads((tmp_path / "run" / "checkpoints" / "epoch_001" / "covio.json").read_text())
+    assert meta["metadata"]["init_from_file"] == SHIPPED
+    pretrain(dataclasses.replace(TINY, max_steps_per_epoch=1), tmp_path / "plain", progress=False)
+    plain = json.loads(
+        (tmp_path / "plain" / "checkpoints" / "epoch_001" / "covio.json").read_text()
+    )
+    assert "init_from_file" not in plain["metadata"]

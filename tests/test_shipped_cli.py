@@ -84,8 +84,22 @@ def test_lineage_keeps_every_stage_s_recipe(tmp_path: Path, monkeypatch) -> None
     # A start that is gone is kept by name; "shipped" is the file that ships now.
     gone = lineage({"pretrain": {"init_from": str(tmp_path / "deleted")}})
     assert gone["init_from_model"] == {"checkpoint": str(tmp_path / "deleted"), "metadata": None}
-    shipped = lineage({"pretrain": {"init_from": SHIPPED_NAME}})
+    # "shipped" is what shipped when the run started: recorded as init_from_file by pretrain().
+    shipped = lineage({"pretrain": {"init_from": SHIPPED_NAME}, "init_from_file": SHIPPED})
     assert shipped["init_from_model"] == {"file": SHIPPED, "metadata": shipped_metadata()}
+    assert lineage({"pretrain": {"init_from": SHIPPED_NAME}}) == {  # the stage being packed
+        "pretrain": {"init_from": SHIPPED_NAME},
+        "init_from_model": {"file": SHIPPED, "metadata": shipped_metadata()},
+    }
+    older = lineage({"pretrain": {"init_from": SHIPPED_NAME}, "init_from_file": "old.covz"})
+    assert older["init_from_model"] == {"file": "old.covz", "metadata": None}
+    # A deeper stage that said "shipped" without the record is not guessed (it may have been
+    # an ancestor of what ships now).
+    unrecorded = save_checkpoint(
+        nets, tmp_path / "unrecorded", metadata={"pretrain": {"init_from": SHIPPED_NAME}}
+    )
+    deep = lineage({"pretrain": {"init_from": str(unrecorded)}})["init_from_model"]["metadata"]
+    assert deep["init_from_model"] == {"file": SHIPPED_NAME, "metadata": None}
     assert lineage({"pretrain": {}}) == {"pretrain": {}}
     # Through the pack command: the .covz file's metadata carry the chain.
     monkeypatch.setattr(
@@ -101,7 +115,8 @@ def test_lineage_keeps_every_stage_s_recipe(tmp_path: Path, monkeypatch) -> None
     from covio.pretrained import _read
 
     stored = _read(packed.read_bytes(), str(packed))[0]["metadata"]
-    assert stored["pretrain"] == header_meta["pretrain"]
+    assert stored["pretrain"] == header_meta["pretrain"] == {"stage": 3, "init_from": str(second)}
+    assert stored["source_checkpoint"] == str(third)
     assert stored["init_from_model"]["metadata"]["init_from_model"]["metadata"]["pretrain"] == {
         "stage": 1
     }

@@ -646,7 +646,8 @@ class LossTerms:
     """The loss of a batch and its parts.
 
     Attributes:
-        total: scalar, ``Σ_i w_i L_i`` (what is back-propagated).
+        total: scalar, ``Σ_i w_i L_i`` (what the online learner back-propagates; pretraining
+            with ``still_pairs`` adds its still-pair term to it).
         per_sample: ``(B,)`` ``L_i``.
         photometric: ``(B,)`` photometric loss averaged over scales.
         smoothness: ``(B,)`` smoothness averaged over scales, before its weight γ/2^s.

@@ -52,7 +52,7 @@ from covio.geometry import pose_vector_to_matrix
 from covio.io import atomic_write_bytes, atomic_write_text
 from covio.losses import LossConfig, LossTerms, self_supervised_loss, velocity_loss
 from covio.models.bundle import ModelConfig, Networks
-from covio.models.checkpoint import load_checkpoint, save_checkpoint
+from covio.models.checkpoint import SHIPPED_NAME, load_checkpoint, save_checkpoint
 
 __all__ = [
     "PretrainConfig",
@@ -129,8 +129,8 @@ class PretrainConfig:
             (``(1,)``: consecutive kept frames only, the paper's). Wider strides show PoseNet
             larger motions between its two images, with the IMU distances summed for the
             velocity loss: a network that outputs the mean speed whatever it sees (what the
-            shipped model's PoseNet does, see ``benchmarks/posenet_motion.py``) fits them
-            worse. Measured from the shipped model with ``(1, 2, 3)``: after 400 steps at
+            first shipped model's PoseNet did, see ``benchmarks/posenet_motion.py``) fits them
+            worse. Measured from that model with ``(1, 2, 3)``: after 400 steps at
             320×96 its PoseNet did not yet respond to motion (correlation of ‖t‖ with the
             truth 0.11); after 2000 steps at 192×64 it began to (0.49 on sunny_city, 0.21 on
             the KITTI excerpt).
@@ -139,18 +139,21 @@ class PretrainConfig:
             default 500, covio's; ``0``: none, the paper's schedule. The joint loss has a poor
             optimum in which PoseNet outputs the mean speed whatever it sees and DepthNet
             scales each image's depth to match (photometrically consistent; the velocity loss
-            pays only the speed's spread): the previous shipped model sat in it. Measured from
+            pays only the speed's spread): the first shipped model sat in it. Measured from
             that model at 192×64 (``benchmarks/posenet_motion.py``: correlation of ‖t‖ with
             the truth on sunny_city / night_city / forest_road / the KITTI excerpt): 300 joint
             steps left it there (0.39 / 0.08 / −0.14 / −0.01); 300 warm-up steps before the
             same 300 joint steps took PoseNet out of it (0.67 / 0.51 / 0.71 / 0.83).
         still_pairs: in every joint step PoseNet also sees each centre frame paired with
-            itself (a vehicle standing still) and pays the velocity loss against 0 for it,
-            with the same weight λ (the ``still`` column of ``log.csv``; the warm-up's still
-            pairs, kept through the joint training). Off by default (the paper's loss). The
-            0.2 m keyframe rule leaves no standing vehicle in the training triplets, and a
-            PoseNet that never saw one reads 0.6–0.9 m for a frame paired with itself
-            (``benchmarks/posenet_motion.py``): an offset that every reading carries.
+            itself (a vehicle standing still): ``λ · mean ‖t_still‖`` over the batch is added
+            to the triplet loss (the two moving pairs share their λ, averaged; the ``still``
+            column of ``log.csv``, 0 when off; the warm-up's still pairs, kept through the
+            joint training). The still pairs go through the pose encoder in the same batch as
+            the moving ones (its batch-norm statistics include them, as in the warm-up). Off
+            by default (the paper's loss); the shipped model is trained with it. The 0.2 m
+            keyframe rule leaves no standing vehicle in the joint training: the 192×64 model
+            that shipped before, whose still pairs were only in its warm-up, reads 0.6–0.9 m
+            for a frame paired with itself (``benchmarks/posenet_motion.py``).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -474,8 +477,14 @@ def pretrain(
     try:
         torch.manual_seed(config.seed)
         nets = Networks(config.model_config(), config.imagenet_weights)
+        # "shipped" names whatever ships today: the checkpoints record which file it was.
+        start_record: dict[str, Any] = {}
         if config.init_from is not None:
             _load_initial_weights(nets, config.init_from)
+            if config.init_from == SHIPPED_NAME:
+                from covio.pretrained import SHIPPED
+
+                start_record = {"init_from_file": SHIPPED}
         else:
             nets.initialise_heads(config.initial_depth_m, config.initial_forward_m)
         nets = set_memory_format(nets.to(device), config.channels_last)
@@ -576,7 +585,11 @@ def pretrain(
                 save_checkpoint(
                     nets,
                     run_dir / "checkpoints" / f"epoch_{epoch + 1:03d}",
-                    metadata={"epoch": epoch + 1, "pretrain": config.to_dict()},
+                    metadata={
+                        "epoch": epoch + 1,
+                        "pretrain": config.to_dict(),
+                        **start_record,
+                    },
                 )
                 buffer = io.BytesIO()
                 torch.save(

@@ -53,7 +53,7 @@ boulders and the poles' offset beyond the road edge — so the street gets narro
 whole (nothing moves into the road); heights and lengths along the road stay. A monocular
 network reads metric motion partly from how near the scene usually is: trained on one layout it
 over-reads the motion in a narrower street (a sunny_city drive with the lateral distances × 0.6
-reads 1.34× its motion with the shipped model, × 1.0 reads 0.99×), as on KITTI's
+reads 1.34× its motion with the 192×64 model that shipped before, × 1.0 reads 0.99×), as on KITTI's
 streets lined with parked cars. Drawing the layout per sequence takes that cue away.
 
 Presets (:func:`preset`): ``none`` (nothing), ``photometric`` (all image effects, greyscale in
