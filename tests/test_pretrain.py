@@ -105,7 +105,7 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path: Path) -> Non
         from covio.pretrain import PretrainConfig, pretrain
         torch.set_num_threads(1)
         config = PretrainConfig(frames=14, height=64, width=128, epochs=1, batch_size=1,
-                                max_steps_per_epoch=2, pose_warmup_steps=2)
+                                max_steps_per_epoch=2, pose_warmup_steps=2, still_pairs=True)
         nets = pretrain(config, {str(tmp_path / "run")!r}, progress=False)
         torch.save(nets.state_dict(), {str(tmp_path)!r} + f"/rank{{os.environ['RANK']}}.pt")
     """)
