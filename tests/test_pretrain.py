@@ -486,21 +486,32 @@ def test_still_pairs_add_a_frame_with_itself_at_zero_speed(tmp_path: Path) -> No
     assert with_pairs < 0.85 * without, (with_pairs, without)
 
 
-def test_log_written_before_a_column_was_added_gets_it_empty(tmp_path: Path) -> None:
+def test_a_run_written_before_still_pairs_resumes_with_the_column_empty(tmp_path: Path) -> None:
     import csv
+    import json
 
-    from covio.pretrain import LOG_FIELDS, _append_log
+    from covio.pretrain import LOG_FIELDS
 
-    old = tmp_path / "log.csv"
-    old.write_text(
-        "epoch,step,loss,photometric,smoothness,velocity,lr,seconds\n1,1,0.5,0.4,0.1,0.2,0.0001,1.5\n"
-    )
-    _append_log(old, [{k: 2 for k in LOG_FIELDS}])
-    with open(old, newline="") as f:
+    run = tmp_path / "run"
+    pretrain(TINY, run, progress=False)
+    # Make it look like a run written before the setting and the log column existed.
+    config = json.loads((run / "config.json").read_text())
+    del config["still_pairs"]
+    (run / "config.json").write_text(json.dumps(config))
+    with open(run / "log.csv", newline="") as f:
+        old_rows = list(csv.DictReader(f))
+    old_fields = [k for k in LOG_FIELDS if k != "still"]
+    with open(run / "log.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, old_fields, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(old_rows)
+    pretrain(dataclasses.replace(TINY, epochs=2), run, resume=True, progress=False)
+    with open(run / "log.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == LOG_FIELDS
-    assert rows[0]["still"] == "" and rows[0]["loss"] == "0.5" and rows[0]["seconds"] == "1.5"
-    assert rows[1]["still"] == "2"
+    assert [r["epoch"] for r in rows] == ["1", "1", "2", "2"]
+    assert [r["still"] for r in rows] == ["", "", "0.0", "0.0"]
+    assert [r["loss"] for r in rows[:2]] == [r["loss"] for r in old_rows]
 
 
 def test_a_run_from_shipped_records_which_file_that_was(tmp_path: Path) -> None:

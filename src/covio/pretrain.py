@@ -784,17 +784,14 @@ def _csv_text(rows: list[dict[str, Any]], fields: list[str], header: bool = True
 
 
 def _append_log(path: Path, rows: list[dict[str, Any]]) -> None:
-    """Rows after those of ``path``, all under today's header (a log written before a column
-    was added gets it empty)."""
-    existing: list[dict[str, Any]] = []
-    if path.exists():
-        with open(path, newline="") as handle:
-            existing = list(csv.DictReader(handle))
-    atomic_write_text(path, _csv_text(existing + rows, LOG_FIELDS))
+    """Rows after those of ``path`` (which :func:`_trim_log` put under today's header)."""
+    existing = path.read_text() if path.exists() else ""
+    atomic_write_text(path, existing + _csv_text(rows, LOG_FIELDS, header=not existing))
 
 
 def _trim_log(path: Path, epochs_done: int) -> None:
-    """Drop log rows of epochs after ``epochs_done`` (a run stopped mid-epoch)."""
+    """Drop log rows of epochs after ``epochs_done`` (a run stopped mid-epoch), and write the
+    rest under today's header (a column added since the log was written stays empty there)."""
     if not path.exists():
         return
     with open(path, newline="") as handle:

@@ -183,6 +183,11 @@ class ImageParams:
         )
 
 
+def _uniform(r: Range, x: float) -> float:
+    """The point ``x`` of the way (``x`` in [0, 1)) from ``r[0]`` to ``r[1]``."""
+    return float(r[0] + (r[1] - r[0]) * x)
+
+
 def draw_image_params(config: Randomisation, rng: np.random.Generator) -> ImageParams:
     """Draw one image's parameters: always the same 10 numbers in the same order (exposure,
     gamma, three gains, vignetting, blur, greyscale coin, read noise, shot gain)."""
@@ -190,16 +195,13 @@ def draw_image_params(config: Randomisation, rng: np.random.Generator) -> ImageP
     u = rng.random(10)
     exposure = float(np.exp(lo + (hi - lo) * u[0]))
 
-    def uniform(r: Range, x: float) -> float:
-        return float(r[0] + (r[1] - r[0]) * x)
-
-    gamma = uniform(config.gamma_range, u[1])
-    gains = tuple(uniform(config.white_balance_range, x) for x in u[2:5])
-    vignetting = uniform(config.vignetting_range, u[5])
-    blur = uniform(config.blur_sigma_range, u[6])
+    gamma = _uniform(config.gamma_range, u[1])
+    gains = tuple(_uniform(config.white_balance_range, x) for x in u[2:5])
+    vignetting = _uniform(config.vignetting_range, u[5])
+    blur = _uniform(config.blur_sigma_range, u[6])
     grey = bool(u[7] < config.greyscale_probability)
-    noise_std = uniform(config.noise_std_range, u[8])
-    shot = uniform(config.shot_noise_range, u[9])
+    noise_std = _uniform(config.noise_std_range, u[8])
+    shot = _uniform(config.shot_noise_range, u[9])
     return ImageParams(
         exposure=exposure if config.exposure else 1.0,
         gamma=gamma if config.gamma else 1.0,
@@ -323,16 +325,13 @@ def randomise_camera(domain: DomainConfig, config: CameraRandomisation, seed: in
     replace the domain's values)."""
     u = np.random.default_rng([int(seed), 4]).random(3)
 
-    def uniform(r: Range, x: float) -> float:
-        return float(r[0] + (r[1] - r[0]) * x)
-
     camera = domain.camera.model_dump()
     if config.height:
-        camera["height_m"] = uniform(config.height_m_range, u[0])
+        camera["height_m"] = _uniform(config.height_m_range, u[0])
     if config.pitch:
-        camera["pitch_deg"] = uniform(config.pitch_deg_range, u[1])
+        camera["pitch_deg"] = _uniform(config.pitch_deg_range, u[1])
     if config.fov:
-        camera["hfov_deg"] = uniform(config.hfov_deg_range, u[2])
+        camera["hfov_deg"] = _uniform(config.hfov_deg_range, u[2])
     return domain.model_copy(update={"camera": CameraConfig.model_validate(camera)})
 
 
@@ -360,9 +359,7 @@ def randomise_layout(domain: DomainConfig, config: LayoutRandomisation, seed: in
     """``domain`` with every lateral distance times ``f ~ U(config.lateral_scale_range)`` drawn
     from ``default_rng([seed, 6])`` (the road width, lane offset, verge, the setbacks of
     buildings, walls, trees and boulders, the poles' offset)."""
-    u = float(np.random.default_rng([int(seed), 6]).random())
-    lo, hi = config.lateral_scale_range
-    f = lo + (hi - lo) * u
+    f = _uniform(config.lateral_scale_range, float(np.random.default_rng([int(seed), 6]).random()))
     road = RoadConfig.model_validate(  # validated: a road must stay wider than 2 m
         {
             **domain.road.model_dump(),
