@@ -2,9 +2,10 @@
 
 Runs, from the same source model (the shipped one, or ``--checkpoint``), the three baselines
 (``constant-velocity``, ``speed-only``, ``imu`` dead reckoning) and the three PoseNet modes
-(only-source, no-replay, CoVIO), the PoseNet modes once with ``gyro="off"`` (the paper's) and
-once with ``gyro="rotation"`` (the gyro's rotation and the IMU distance, PoseNet's direction),
-on
+(only-source, no-replay, CoVIO), the PoseNet modes with ``gyro="off"`` (the paper's), with
+``gyro="rotation"`` (the gyro's rotation and the IMU distance, PoseNet's direction), and the
+adapting ones also with ``gyro="loss"`` (the gyro rotation term in the adaptation loss, weight
+μ = 1 per radian, the CLI's default) and ``gyro="loss+rotation"``, on
 
 * the shared KITTI 06 and KITTI 01 excerpts (51 grey frames each, 10 Hz; speed and gyro from
   the ground-truth poses, the gyro with the ADIS16448's noise: ``--gyro-from-poses``);
@@ -45,7 +46,12 @@ MODES: dict[str, dict[str, Any]] = {
     "only-source + gyro": {"adapt": False, "gyro": "rotation"},
     "no-replay + gyro": {"batch_size": 1, "gyro": "rotation"},
     "covio + gyro": {"gyro": "rotation"},
+    "no-replay + gyro loss": {"batch_size": 1, "gyro": "loss"},
+    "covio + gyro loss": {"gyro": "loss"},
+    "no-replay + gyro loss+rotation": {"batch_size": 1, "gyro": "loss+rotation"},
+    "covio + gyro loss+rotation": {"gyro": "loss+rotation"},
 }
+GYRO_LOSS_WEIGHT = 1.0  # μ per radian: covio's default (covio.cli.options), not tuned here
 
 
 def _drives(height: int, width: int, frames: int) -> dict[str, Any]:
@@ -87,6 +93,7 @@ def main() -> int:
 
     import torch
 
+    from covio.losses import LossConfig
     from covio.models.checkpoint import load_checkpoint
     from covio.online import Learner, OnlineConfig
     from covio.runs import run_learner_on, sequence_metrics
@@ -104,7 +111,10 @@ def main() -> int:
     for drive, frames in drives.items():
         results[drive] = {k: v for k, v in results.get(drive, {}).items() if k != "provenance"}
         for mode in args.modes:
-            config = OnlineConfig(**MODES[mode])
+            settings = dict(MODES[mode])
+            if "loss" in settings.get("gyro", "off"):
+                settings["loss"] = LossConfig(rotation_weight=GYRO_LOSS_WEIGHT)
+            config = OnlineConfig(**settings)
             learner = Learner(copy.deepcopy(source), config, device="cpu")
             start = time.perf_counter()
             record = run_learner_on(learner, frames, drive)
@@ -116,6 +126,9 @@ def main() -> int:
                 "segments": metrics.get("segments"),
                 "kept_frames": metrics.get("kept_frames"),
                 "seconds": round(time.perf_counter() - start, 1),
+                # rows of several runs share a drive: each names the commit and date that made it
+                "commit": stamp["code"]["commit"],
+                "date": stamp.get("date"),
             }
             row = results[drive][mode]
             print(

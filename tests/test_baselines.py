@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from covio.data.frame import DataError, Frame, Imu
+from covio.data.frame import DataError, Frame
 from covio.inertial import imu_rotation, so3_log
 from covio.models.bundle import ModelConfig, Networks
 from covio.online import Learner, OnlineConfig
+from helpers.drives import drive_frames
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 H = W = 64
@@ -25,27 +26,7 @@ def networks() -> Networks:
 
 
 def _drive_frames(count: int = 40, gyro: bool = True) -> list[Frame]:
-    """Frames at 10 Hz of a synthetic drive with its exact (noise-free) 200 Hz IMU and poses;
-    random images (the baselines do not look at them)."""
-    from covio.synth.domains import load_domain
-    from covio.synth.trajectory import make_drive
-
-    drive = make_drive(load_domain("forest_road"), count / 10 + 1, np.random.default_rng(4))
-    t = np.arange(0, count / 10 + 0.5, 0.005)
-    speed, omega, _ = drive.imu_truth(t)
-    times = np.arange(count) / 10
-    poses = drive.poses(times)
-    rng = np.random.default_rng(0)
-    frames, start = [], 0
-    for k, when in enumerate(times):
-        end = int(np.searchsorted(t, when, side="right"))
-        sl = slice(start, max(end, start + 1))
-        imu = Imu(t[sl], speed[sl], omega[sl] if gyro else None)
-        image = rng.integers(0, 255, (H, W, 3), dtype=np.uint8)
-        intrinsics = np.array([[50.0, 0, W / 2], [0, 50.0, H / 2], [0, 0, 1]])
-        frames.append(Frame(image, float(when), intrinsics, imu, pose=poses[k]))
-        start = end
-    return frames
+    return drive_frames(count, gyro, H, W)
 
 
 def _run(networks, config, frames):

@@ -73,8 +73,8 @@ def test_flip_is_the_mirror_camera() -> None:
     twice = flip_horizontally(flipped)
     for f in dataclasses.fields(TripletBatch):
         got, want = getattr(twice, f.name), getattr(batch, f.name)
-        if f.name == "poses":
-            assert got is None
+        if f.name == "poses" or want is None:
+            assert got is None, f.name
         else:
             assert torch.equal(got, want), f.name
 

@@ -8,6 +8,7 @@ warped into. Images are float RGB in ``[0, 1]`` at network resolution.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -54,6 +55,10 @@ class TripletBatch:
         depth_m: optional ``(B, 1, H, W)`` ground-truth depth of the centre frame, metres,
             ``0`` where unknown (evaluation only).
         poses: optional ``(B, 3, 4, 4)`` ground-truth ``T_world_cam`` of the three frames.
+        rotations: optional ``(B, 2, 3)`` the gyro's rotation of each pair (previous→centre,
+            centre→next) integrated over its interval, axis-angle in radians, PoseNet's
+            convention (the rotation of ``T_later_earlier``); NaN where a pair has no reading.
+            The gyro rotation loss's targets (:func:`covio.losses.rotation_loss`).
     """
 
     images: Tensor
@@ -63,6 +68,7 @@ class TripletBatch:
     mask: Tensor | None = None
     depth_m: Tensor | None = None
     poses: Tensor | None = None
+    rotations: Tensor | None = None
 
     def __post_init__(self) -> None:
         im = self.images
@@ -76,6 +82,7 @@ class TripletBatch:
             "mask": (b, 1, h, w),
             "depth_m": (b, 1, h, w),
             "poses": (b, 3, 4, 4),
+            "rotations": (b, 2, 3),
         }
         for name, shape in expected.items():
             value = getattr(self, name)
@@ -130,13 +137,25 @@ class TripletBatch:
 
     @staticmethod
     def collate(items: Sequence[TripletBatch]) -> TripletBatch:
-        """Concatenate batches along B (optional fields must be present in all or none)."""
+        """Concatenate batches along B (optional fields must be present in all or none, except
+        ``rotations``: where some batches have them, the others' pairs are NaN, no reading)."""
         if not items:
             raise ValueError("collate: no batches given")
         fields: dict[str, Tensor | None] = {}
         for f in dataclasses.fields(TripletBatch):
             values = [getattr(item, f.name) for item in items]
             present = [v is not None for v in values]
+            if f.name == "rotations" and any(present):
+                like = next(v for v in values if v is not None)
+                values = [
+                    v
+                    if v is not None
+                    else torch.full((item.batch_size, 2, 3), math.nan, dtype=like.dtype).to(
+                        like.device
+                    )
+                    for v, item in zip(values, items, strict=True)
+                ]
+                present = [True] * len(values)
             if any(present) and not all(present):
                 raise ValueError(f"collate: field {f.name!r} is set in some batches only")
             fields[f.name] = torch.cat(values, 0) if all(present) else None
@@ -151,12 +170,14 @@ class TripletBatch:
         height: int,
         width: int,
         distances_m: tuple[float, float] | None = None,
+        rotations: np.ndarray | None = None,
     ) -> TripletBatch:
         """A batch of one triplet from three covio frames, resized to ``height × width``.
 
         ``distances_m`` defaults to the IMU distances between the given frames
         (:func:`~covio.data.gating.imu_distance_m`), right only for consecutive frames; pass
-        the gate's carried-over distances when frames were skipped in between. Ground-truth
+        the gate's carried-over distances when frames were skipped in between. ``rotations``
+        ``(2, 3)``: the gyro's (see :attr:`rotations`), none by default. Ground-truth
         depth and poses are included when all three frames have them; the mask is the centre's.
         """
         frames = [resize_frame(f, height, width) for f in (previous, centre, next_frame)]
@@ -177,6 +198,9 @@ class TripletBatch:
         if all(f.pose is not None for f in frames):
             stacked = np.stack([np.asarray(f.pose) for f in frames])
             poses = torch.from_numpy(stacked).float()[None]
+        gyro = None
+        if rotations is not None:
+            gyro = torch.from_numpy(np.asarray(rotations, dtype=np.float32).reshape(2, 3))[None]
         return TripletBatch(
             images=images,
             intrinsics=intrinsics,
@@ -184,6 +208,7 @@ class TripletBatch:
             mask=mask,
             depth_m=depth,
             poses=poses,
+            rotations=gyro,
         )
 
 
@@ -236,7 +261,8 @@ def jitter_colours(
 
 def flip_horizontally(batch: TripletBatch) -> TripletBatch:
     """Mirror every image (and mask, depth) left-right and adjust ``cx``; drops ``poses``
-    (a mirrored world has no rigid ground truth in the original frame)."""
+    (a mirrored world has no rigid ground truth in the original frame); the gyro's rotations
+    are mirrored too (a rotation vector under the reflection ``x → −x``: ``(x, −y, −z)``)."""
     K = batch.intrinsics.clone()
     K[:, 0, 2] = (batch.width - 1) - K[:, 0, 2]
     flip = lambda t: None if t is None else t.flip(-1)  # noqa: E731
@@ -248,6 +274,9 @@ def flip_horizontally(batch: TripletBatch) -> TripletBatch:
         mask=flip(batch.mask),
         depth_m=flip(batch.depth_m),
         poses=None,
+        rotations=None
+        if batch.rotations is None
+        else batch.rotations * batch.rotations.new_tensor([1.0, -1.0, -1.0]),
     )
 
 

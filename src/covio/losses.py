@@ -1,8 +1,10 @@
-"""Self-supervised losses of CoVIO: photometric reprojection, edge-aware smoothness, velocity.
+"""Self-supervised losses of CoVIO: photometric reprojection, edge-aware smoothness, velocity,
+and (beyond the paper, off by default) the gyro's rotation.
 
 Total loss per sample ``i``::
 
-    L_i = mean_s( L_pr,s,i + γ / 2^s · L_sm,s,i ) + λ · L_vel,i        (γ = 0.001, λ = 0.05)
+    L_i = mean_s( L_pr,s,i + γ / 2^s · L_sm,s,i ) + λ · L_vel,i + μ · L_rot,i
+                                                    (γ = 0.001, λ = 0.05, μ = 0: the paper's)
 
 and the batch loss is ``Σ_i w_i L_i`` with per-sample weights ``w`` (default ``1/B``).
 
@@ -14,6 +16,9 @@ and the batch loss is ``Σ_i w_i L_i`` with per-sample weights ``w`` (default ``
   target image at that scale, a per-image mean (see :func:`smoothness_loss` for the reference's
   broken variant, kept behind a switch).
 * ``L_vel = mean_pairs | ‖t_pred‖ − d |`` with ``d`` the IMU distance of each pair.
+* ``L_rot = mean_pairs ‖r_pred − r_gyro‖`` (radians): PoseNet's axis-angle rotation of each pair
+  against the gyro integrated over the pair's interval (:attr:`TripletBatch.rotations`); pairs
+  without a gyro reading take no part (:func:`rotation_loss`).
 
 The scales and the depth range come from the networks (their
 :class:`~covio.models.bundle.ModelConfig`, as :class:`~covio.models.bundle.DepthOutputs`), never
@@ -26,6 +31,7 @@ update cycles on one batch computes it once and passes it to :func:`self_supervi
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -49,6 +55,7 @@ __all__ = [
     "identity_losses",
     "prepare_loss_context",
     "reprojection_loss",
+    "rotation_loss",
     "self_supervised_loss",
     "smoothness_loss",
     "ssim_dissimilarity",
@@ -76,6 +83,9 @@ class LossConfig:
     Attributes:
         smoothness_weight: γ.
         velocity_weight: λ (0 disables the velocity term).
+        rotation_weight: μ, per radian: the gyro rotation term (:func:`rotation_loss`; beyond
+            the paper: 0, its default, disables it). Batches need
+            :attr:`~covio.batch.TripletBatch.rotations` for it to act.
         automask: include the identity losses in the per-pixel minimum.
         tie_noise_std: std of the noise added to the identity losses.
         ssim_weight: α of ``α·SSIM + (1 − α)·L1``.
@@ -85,6 +95,7 @@ class LossConfig:
 
     smoothness_weight: float = 1e-3
     velocity_weight: float = 0.05
+    rotation_weight: float = 0.0
     automask: bool = True
     tie_noise_std: float = 1e-5
     ssim_weight: float = 0.85
@@ -99,6 +110,12 @@ class LossConfig:
         for key in _FORMER_KEYS:
             data.pop(key, None)
         return cls(**data)
+
+    def __post_init__(self) -> None:
+        for name in ("smoothness_weight", "velocity_weight", "rotation_weight"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"loss.{name}: expected a finite number >= 0, got {value!r}")
 
 
 def _check(name: str, tensor: Tensor, shape: str, ok: bool) -> None:
@@ -641,6 +658,28 @@ def velocity_loss(translations: Tensor, distances_m: Tensor) -> Tensor:
     return (translations.norm(dim=-1) - distances_m.abs()).abs().mean(1)
 
 
+def rotation_loss(axis_angle: Tensor, rotations: Tensor) -> Tensor:
+    """``‖r_pred − r_gyro‖`` (radians) averaged over the pairs that have a gyro reading.
+
+    Args:
+        axis_angle: ``(B, P, 3)`` PoseNet's axis-angle rotations of the ``P`` pairs
+            (``T_later_earlier``).
+        rotations: ``(B, P, 3)`` the gyro's rotations of the same pairs, same convention; a
+            pair with any non-finite component has no reading and is left out.
+
+    Returns:
+        ``(B,)``; 0 for a sample without any reading (no gradient from it).
+    """
+    _check("axis_angle", axis_angle, "(B, P, 3)", axis_angle.ndim == 3 and axis_angle.shape[2] == 3)
+    _check("rotations", rotations, "(B, P, 3)", rotations.shape == axis_angle.shape)
+    known = torch.isfinite(rotations).all(-1)  # (B, P)
+    target = torch.where(known[..., None], rotations, torch.zeros_like(rotations))
+    # The norm's gradient at 0 is NaN-free only away from 0: a tiny floor under the square.
+    error = ((axis_angle - target).square().sum(-1) + 1e-12).sqrt()
+    error = torch.where(known, error, torch.zeros_like(error))
+    return error.sum(1) / known.sum(1).clamp_min(1).to(error.dtype)
+
+
 @dataclass
 class LossTerms:
     """The loss of a batch and its parts.
@@ -652,6 +691,8 @@ class LossTerms:
         photometric: ``(B,)`` photometric loss averaged over scales.
         smoothness: ``(B,)`` smoothness averaged over scales, before its weight γ/2^s.
         velocity: ``(B,)`` velocity loss before its weight λ.
+        rotation: ``(B,)`` gyro rotation loss before its weight μ (zeros where the batch has no
+            :attr:`~covio.batch.TripletBatch.rotations`).
         per_scale_photometric: per scale, ``(B,)``.
     """
 
@@ -661,6 +702,7 @@ class LossTerms:
     smoothness: Tensor
     velocity: Tensor
     per_scale_photometric: list[Tensor]
+    rotation: Tensor | None = None
 
 
 def _depth_for_warp(full_disp: Tensor, outputs: DepthOutputs) -> Tensor:
@@ -886,6 +928,17 @@ def self_supervised_loss(
     velocity = velocity_loss(translation, batch.distances_m)
     if config.velocity_weight > 0:
         per_sample = per_sample + config.velocity_weight * velocity
+    if batch.rotations is not None:
+        rotation = rotation_loss(axis_angle, batch.rotations.to(dtype))
+    else:
+        rotation = torch.zeros_like(velocity)
+    if config.rotation_weight > 0:
+        if batch.rotations is None:
+            raise ValueError(
+                "loss.rotation_weight > 0 (the gyro rotation term) needs the batch's rotations: "
+                "the source has no gyro (TripletBatch.rotations is None)"
+            )
+        per_sample = per_sample + config.rotation_weight * rotation
     return LossTerms(
         total=(per_sample * sample_weights).sum(),
         per_sample=per_sample,
@@ -893,4 +946,5 @@ def self_supervised_loss(
         smoothness=torch.stack(per_scale_sm, 0).sum(0) / n,
         velocity=velocity,
         per_scale_photometric=list(per_scale_pr),
+        rotation=rotation,
     )

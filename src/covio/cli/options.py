@@ -78,6 +78,10 @@ __all__ = [
 
 # The baselines of covio.online.OnlineConfig.baseline, as --mode values (no torch import here).
 BASELINE_MODES = ("constant-velocity", "speed-only", "imu")
+# μ, the gyro rotation term's weight per radian (--gyro loss), fixed before any measurement: a
+# round 1, so that a pair's rotation error of 0.01 rad (0.6°) weighs 0.01, a tenth of a typical
+# photometric loss (see docs/online-learning.md).
+DEFAULT_GYRO_LOSS_WEIGHT = 1.0
 
 DEVICE_HELP = "auto (CUDA when present, else CPU), cpu, cuda or cuda:N (default: auto)"
 PRECISION_HELP = (
@@ -568,6 +572,7 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     :class:`covio.replay.ReplayConfig`) as options, with ``--device``, ``--precision`` and
     ``--lengths-m``. Read back by :func:`learner_config`."""
     from covio.online import OnlineConfig
+    from covio.online.config import GYRO_USES
     from covio.replay import POLICIES, SIMILARITY_RULES
 
     d = OnlineConfig()
@@ -584,11 +589,21 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--gyro",
-        choices=["off", "rotation"],
+        choices=list(GYRO_USES),
         default=d.gyro,
-        help="off (the paper's); rotation: the output pose's rotation from the integrated gyro "
-        "and its length from the IMU distance, PoseNet's direction (needs a gyro: the IMU's, "
+        help="off (the paper's); loss: a rotation term in the adaptation loss (PoseNet's "
+        "rotation of each pair against the integrated gyro, weight --gyro-loss-weight); "
+        "rotation: the output pose's rotation from the integrated gyro and its length from the "
+        "IMU distance, PoseNet's direction; loss+rotation: both (each needs a gyro: the IMU's, "
         "or --gyro-from-poses)",
+    )
+    g.add_argument(
+        "--gyro-loss-weight",
+        type=float,
+        default=DEFAULT_GYRO_LOSS_WEIGHT,
+        metavar="MU",
+        help=f"μ, the gyro rotation term's weight per radian with --gyro loss or loss+rotation "
+        f"(default {DEFAULT_GYRO_LOSS_WEIGHT})",
     )
     g.add_argument("--batch-size", type=int, default=d.batch_size, help="b: current + b-1 replay")
     cycles = g.add_argument(
@@ -685,6 +700,7 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
 def learner_config(args: argparse.Namespace) -> OnlineConfig:
     """The :class:`~covio.online.OnlineConfig` of :func:`add_learner_options`' options (the loss
     takes its scales and depth range from the networks, so no model is needed here)."""
+    from covio.losses import LossConfig
     from covio.online import OnlineConfig
     from covio.replay import ReplayConfig
 
@@ -713,6 +729,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             native_loss=not args.no_native_loss,
             micro_batch_size=args.micro_batch_size,
             seed=args.seed,
+            loss=LossConfig(rotation_weight=args.gyro_loss_weight if "loss" in args.gyro else 0.0),
         )
 
 

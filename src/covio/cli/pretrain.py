@@ -8,6 +8,7 @@ import json
 
 from covio.cli.commands import add_command_parser
 from covio.cli.options import (
+    DEFAULT_GYRO_LOSS_WEIGHT,
     add_device_options,
     add_hidden_alias,
     add_output_folder_option,
@@ -133,6 +134,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="in every joint step PoseNet also sees each centre frame with itself (a vehicle "
         "standing still) and pays the velocity loss against 0 (default off, the paper's loss)",
     )
+    parser.add_argument(
+        "--gyro",
+        choices=["off", "loss"],
+        default="off",
+        help="off (the paper's loss); loss: a rotation term, PoseNet's rotation of each pair "
+        "against the gyro integrated over the pair's interval, weight --gyro-loss-weight (the "
+        "sources need a gyro: synthetic domains have one, KITTI with --gyro-from-poses)",
+    )
+    parser.add_argument(
+        "--gyro-loss-weight",
+        type=float,
+        default=DEFAULT_GYRO_LOSS_WEIGHT,
+        metavar="MU",
+        help=f"μ, the rotation term's weight per radian with --gyro loss (default "
+        f"{DEFAULT_GYRO_LOSS_WEIGHT})",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     add_trust_state_option(parser, "training")
@@ -209,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
             precision=args.precision,
             compile_loss=args.compile_loss,
             native_loss=not args.no_native_loss,
-            loss=LossConfig(),
+            loss=LossConfig(rotation_weight=args.gyro_loss_weight if args.gyro == "loss" else 0.0),
             randomisation=None if args.randomisation == "none" else args.randomisation,
             init_from=args.init_from,
             strides=tuple(args.strides),

@@ -175,8 +175,8 @@ def node_settings(args: argparse.Namespace) -> object:
     if online.baseline is not None or online.gyro != "off":
         raise OptionError(
             "the node runs PoseNet's real-time predictor beside the learner: the baselines "
-            f"and --gyro rotation run only in covio adapt / covio run (got --mode {args.mode} "
-            f"--gyro {args.gyro})"
+            "and the gyro uses (--gyro) run only in covio adapt / covio run "
+            f"(got --mode {args.mode} --gyro {args.gyro})"
         )
     if args.no_learner:
         online = dataclasses.replace(online, adapt=False)

@@ -118,8 +118,9 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
     online = learner_config(args)
     if online.baseline is not None or online.gyro != "off":
         raise OptionError(
-            "--async runs PoseNet's predictor beside the learner: the baselines and --gyro "
-            f"rotation run synchronously (got --mode {args.mode} --gyro {args.gyro}; drop --async)"
+            "--async runs PoseNet's predictor beside the learner: the baselines and the gyro "
+            f"uses (--gyro) run synchronously (got --mode {args.mode} --gyro {args.gyro}; "
+            "drop --async)"
         )
     networks = load_checkpoint(args.checkpoint)
     sequences = open_sequences(

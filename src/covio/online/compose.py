@@ -17,7 +17,7 @@ from torch import Tensor
 
 from covio.batch import TripletBatch, jitter_colours
 from covio.online.result import StepResult
-from covio.online.triplet import KeptFrame
+from covio.online.triplet import KeptFrame, triplet_rotations
 from covio.replay import ReplayBuffer, ReplaySample
 
 __all__ = ["buffer_feature", "compose_batch", "offer_and_draw", "replay_batch", "triplet_sample"]
@@ -34,7 +34,8 @@ def triplet_sample(
     history: list[KeptFrame], key: str, feature: np.ndarray, sequence_name: str
 ) -> ReplaySample:
     """The triplet ``history`` ``[t−2, t−1, t]`` as a replay sample: images ``(3, H, W, 3)``
-    uint8, the centre's intrinsics, the two IMU distances, ``feature`` ``(d,)`` as float32."""
+    uint8, the centre's intrinsics, the two IMU distances, the gyro's two rotations where the
+    frames carry them, ``feature`` ``(d,)`` as float32."""
     return ReplaySample(
         key=key,
         images=np.stack([k.image for k in history], 0),
@@ -42,6 +43,7 @@ def triplet_sample(
         distances_m=np.array([history[1].distance_m, history[2].distance_m]),
         feature=feature.astype(np.float32),
         meta={"sequence": sequence_name, "frame": history[1].index},
+        rotations=triplet_rotations(history),
     )
 
 
@@ -67,8 +69,9 @@ def replay_batch(
     jitter: bool,
 ) -> TripletBatch:
     """Replay samples as a batch: images ``(R, 3, 3, H, W)`` in [0, 1], intrinsics
-    ``(R, 3, 3)``, distances ``(R, 2)`` in metres, and with ``jitter`` the colour-jittered
-    copy (:func:`covio.batch.jitter_colours`, one draw per sample from ``generator``)."""
+    ``(R, 3, 3)``, distances ``(R, 2)`` in metres, the gyro's rotations ``(R, 2, 3)`` where any
+    sample has them (NaN for the others), and with ``jitter`` the colour-jittered copy
+    (:func:`covio.batch.jitter_colours`, one draw per sample from ``generator``)."""
     images = torch.stack(
         [torch.from_numpy(np.array(s.images)).permute(0, 3, 1, 2).float() / 255 for s in samples],
         0,
@@ -80,11 +83,22 @@ def replay_batch(
         [torch.from_numpy(np.asarray(s.distances_m, dtype=np.float32)) for s in samples]
     )
     augmented = jitter_colours(images.cpu(), generator).to(device) if jitter else None
+    rotations = None
+    if any(s.rotations is not None for s in samples):
+        rotations = torch.stack(
+            [
+                torch.full((2, 3), float("nan"))
+                if s.rotations is None
+                else torch.from_numpy(np.asarray(s.rotations, dtype=np.float32).reshape(2, 3))
+                for s in samples
+            ]
+        ).to(device)
     return TripletBatch(
         images=images,
         intrinsics=intrinsics.to(device),
         distances_m=distances.to(device),
         augmented=augmented,
+        rotations=rotations,
     )
 
 

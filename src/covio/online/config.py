@@ -16,9 +16,9 @@ __all__ = ["AUTO_MICRO_BATCH_PIXELS", "BASELINES", "GYRO_USES", "OnlineConfig", 
 
 PoseFrom = Literal["last_cycle", "after_update"]
 Baseline = Literal["constant-velocity", "speed-only", "imu"]
-GyroUse = Literal["off", "rotation"]
+GyroUse = Literal["off", "loss", "rotation", "loss+rotation"]
 BASELINES: tuple[str, ...] = ("constant-velocity", "speed-only", "imu")
-GYRO_USES: tuple[str, ...] = ("off", "rotation")
+GYRO_USES: tuple[str, ...] = ("off", "loss", "rotation", "loss+rotation")
 # ``micro_batch_size="auto"``: one sample at a time on the CPU from this many pixels (640×192).
 AUTO_MICRO_BATCH_PIXELS = 640 * 192
 
@@ -69,10 +69,14 @@ class OnlineConfig:
             by the IMU distance (what a PoseNet that reads only the speed would give),
             ``"imu"`` is inertial dead reckoning: the integrated gyro's rotation and the IMU
             distance along the forward axis turned by half of it (:mod:`covio.inertial`).
-        gyro: ``"off"`` (default: the paper's method) or ``"rotation"``: the output pose takes
-            its rotation from the integrated gyro and its length from the IMU distance, and
-            only the direction of its translation from PoseNet (beyond the paper; any mode).
-            ``"imu"`` and ``"rotation"`` need a gyro in the frames' IMU.
+        gyro: ``"off"`` (default: the paper's method); beyond the paper: ``"loss"`` adds the
+            gyro rotation term to the adaptation loss (PoseNet's rotation of each pair against
+            the gyro integrated over the pair's interval, weight ``loss.rotation_weight``, which
+            must then be > 0; :func:`covio.losses.rotation_loss`), ``"rotation"``: the output
+            pose takes its rotation from the integrated gyro and its length from the IMU
+            distance, and only the direction of its translation from PoseNet (any mode),
+            ``"loss+rotation"`` both. ``"imu"`` and every gyro use need a gyro in the frames'
+            IMU.
     """
 
     adapt: bool = True
@@ -105,6 +109,17 @@ class OnlineConfig:
             raise ValueError(f"gyro: expected one of {GYRO_USES}, got {self.gyro!r}")
         if self.baseline is not None and self.gyro != "off":
             raise ValueError(f"gyro={self.gyro!r} applies to PoseNet's poses, not a baseline's")
+        if isinstance(self.loss, LossConfig):
+            if self.gyro_loss and self.loss.rotation_weight <= 0:
+                raise ValueError(
+                    f"gyro={self.gyro!r} needs loss.rotation_weight > 0 (the rotation term's "
+                    "weight, e.g. LossConfig(rotation_weight=1.0))"
+                )
+            if not self.gyro_loss and self.loss.rotation_weight > 0:
+                raise ValueError(
+                    f"loss.rotation_weight={self.loss.rotation_weight} is the gyro rotation "
+                    f"term's weight: it needs gyro='loss' or 'loss+rotation' (got {self.gyro!r})"
+                )
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
         if self.update_cycles < 0:
@@ -123,9 +138,20 @@ class OnlineConfig:
             raise TypeError(f"loss: expected a LossConfig, got {type(self.loss).__name__}")
 
     @property
+    def gyro_loss(self) -> bool:
+        """Whether the adaptation loss has the gyro rotation term (``gyro`` with ``loss``)."""
+        return self.gyro in ("loss", "loss+rotation")
+
+    @property
+    def gyro_rotation(self) -> bool:
+        """Whether the output pose takes its rotation from the gyro (``gyro`` with
+        ``rotation``)."""
+        return self.gyro in ("rotation", "loss+rotation")
+
+    @property
     def uses_gyro(self) -> bool:
-        """Whether the learner integrates the gyro (the ``imu`` baseline, ``gyro="rotation"``)."""
-        return self.baseline == "imu" or self.gyro == "rotation"
+        """Whether the learner integrates the gyro (the ``imu`` baseline, any ``gyro`` use)."""
+        return self.baseline == "imu" or self.gyro != "off"
 
     @property
     def uses_replay(self) -> bool:

@@ -276,6 +276,8 @@ class UpdateCycles:
                         "smoothness": float(terms.smoothness[0].detach()),
                         "velocity": float(terms.velocity[0].detach()),
                     }
+                    if self.config.gyro_loss and terms.rotation is not None:
+                        result.losses["rotation"] = float(terms.rotation[0].detach())
                 if not torch.isfinite(total):
                     finite = False
                     break

@@ -18,6 +18,7 @@ from covio.data.gating import DistanceGate
 from covio.inertial import (
     RotationIntegrator,
     dead_reckoning_pose,
+    so3_log,
     speed_only_pose,
     with_gyro_rotation,
 )
@@ -153,10 +154,16 @@ class Learner:
         if not decision.keep:
             result.seconds = {"total": time.perf_counter() - start}
             return result
-        kept = keep_frame(frame, index, decision.distance_m, self.height, self.width, self.device)
+        rotation = None if self.rotations is None else self.rotations.take()
+        # The gyro rotation loss's target of the pair (previous kept, this): R_cur_prev.
+        gyro = None
+        if rotation is not None and self.config.gyro_loss:
+            gyro = so3_log(rotation.T) if self._history else np.full(3, np.nan)
+        kept = keep_frame(
+            frame, index, decision.distance_m, self.height, self.width, self.device, gyro
+        )
         self._history = [*self._history[-2:], kept]
         seconds = {"prepare": time.perf_counter() - start}
-        rotation = None if self.rotations is None else self.rotations.take()
         if len(self._history) == 1:
             pose = np.eye(4)
         elif self.config.baseline is not None:
@@ -170,7 +177,7 @@ class Learner:
             pose = self._predict_pose(self._history[-2].tensor, kept.tensor)
             if not np.all(np.isfinite(pose)):
                 pose = np.eye(4)
-        if self.config.gyro == "rotation" and rotation is not None and len(self._history) > 1:
+        if self.config.gyro_rotation and rotation is not None and len(self._history) > 1:
             pose = np.linalg.inv(
                 with_gyro_rotation(np.linalg.inv(pose), rotation, decision.distance_m)
             )

@@ -155,6 +155,7 @@ def learner_state(learner: LearnerFields) -> dict[str, Any]:
                     "image": k.image,
                     "intrinsics": k.intrinsics,
                     "distance_m": k.distance_m,
+                    "gyro_rotation": k.gyro_rotation,
                 }
                 for k in learner._history
             ],
@@ -203,6 +204,9 @@ def restore_learner(
                 image_to_tensor(image).to(learner.device),
                 np.asarray(_numpy(h["intrinsics"])),
                 float(h["distance_m"]),
+                None
+                if h.get("gyro_rotation") is None
+                else np.asarray(_numpy(h["gyro_rotation"]), dtype=np.float64),
             )
         )
     learner._history = history

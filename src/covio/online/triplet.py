@@ -19,7 +19,7 @@ from covio.batch import TripletBatch, image_to_tensor
 from covio.data.frame import Frame
 from covio.data.resize import resize_frame
 
-__all__ = ["KeptFrame", "current_batch", "keep_frame", "triplet_from_arrays"]
+__all__ = ["KeptFrame", "current_batch", "keep_frame", "triplet_from_arrays", "triplet_rotations"]
 
 
 @dataclass
@@ -32,6 +32,9 @@ class KeptFrame:
         tensor: ``(3, H, W)`` float in [0, 1], on the learner's device.
         intrinsics: ``(3, 3)`` float64, pixels at ``H × W``.
         distance_m: IMU distance from the previous kept frame in metres (NaN where unknown).
+        gyro_rotation: ``(3,)`` the gyro's rotation since the previous kept frame, axis-angle
+            in radians, PoseNet's convention (the rotation of ``T_cur_prev``); ``None`` where the
+            learner does not integrate the gyro, NaN where unknown.
     """
 
     index: int
@@ -39,10 +42,17 @@ class KeptFrame:
     tensor: Tensor
     intrinsics: np.ndarray
     distance_m: float
+    gyro_rotation: np.ndarray | None = None
 
 
 def keep_frame(
-    frame: Frame, index: int, distance_m: float, height: int, width: int, device: torch.device
+    frame: Frame,
+    index: int,
+    distance_m: float,
+    height: int,
+    width: int,
+    device: torch.device,
+    gyro_rotation: np.ndarray | None = None,
 ) -> KeptFrame:
     """``frame`` (any resolution) resized to ``height × width`` once, as a :class:`KeptFrame`."""
     small = resize_frame(frame, height, width)
@@ -52,6 +62,7 @@ def keep_frame(
         image_to_tensor(small.image).to(device),
         np.asarray(small.intrinsics, dtype=np.float64),
         distance_m,
+        None if gyro_rotation is None else np.asarray(gyro_rotation, dtype=np.float64).reshape(3),
     )
 
 
@@ -109,13 +120,27 @@ def triplet_from_arrays(
 def current_batch(history: list[KeptFrame], device: torch.device) -> TripletBatch:
     """The triplet ``history`` ``[t−2, t−1, t]`` as a batch of one (not augmented): images
     ``(1, 3, 3, H, W)``, the centre's intrinsics ``(1, 3, 3)``, distances ``(1, 2)`` in
-    metres (t−2 → t−1, t−1 → t)."""
+    metres (t−2 → t−1, t−1 → t), and the gyro's rotations ``(1, 2, 3)`` of the same pairs
+    where the frames carry them."""
     previous, centre, current = history
     images = torch.stack([previous.tensor, centre.tensor, current.tensor], 0)[None]
+    rotations = triplet_rotations(history)
     return TripletBatch(
         images=images,
         intrinsics=torch.from_numpy(centre.intrinsics).float()[None].to(device),
         distances_m=torch.tensor(
             [[centre.distance_m, current.distance_m]], dtype=torch.float32, device=device
         ),
+        rotations=None
+        if rotations is None
+        else torch.from_numpy(rotations).float()[None].to(device),
     )
+
+
+def triplet_rotations(history: list[KeptFrame]) -> np.ndarray | None:
+    """``(2, 3)`` the gyro's rotations of the pairs (t−2 → t−1, t−1 → t) of the triplet
+    ``history``, or ``None`` where its frames carry none."""
+    _, centre, current = history
+    if centre.gyro_rotation is None or current.gyro_rotation is None:
+        return None
+    return np.stack([centre.gyro_rotation, current.gyro_rotation]).astype(np.float32)

@@ -4,8 +4,10 @@ synthetic source sequences a configuration names (:func:`synthetic_sequences`)."
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from covio.batch import TripletBatch
 from covio.data.frame import DataError, Frame
@@ -13,6 +15,7 @@ from covio.data.frame import Sequence as FrameSequence
 from covio.data.gating import gate_sequence
 from covio.data.iterate import iter_frames
 from covio.data.resize import resize_frame
+from covio.inertial import RotationIntegrator, so3_log
 from covio.pretrain.config import PretrainConfig
 
 __all__ = ["TripletDataset", "synthetic_sequences"]
@@ -22,6 +25,7 @@ __all__ = ["TripletDataset", "synthetic_sequences"]
 class _Triplet:
     frames: tuple[Frame, Frame, Frame]
     distances_m: tuple[float, float]
+    rotations: np.ndarray | None  # (2, 3) the gyro's, PoseNet's convention
 
 
 class TripletDataset:
@@ -31,8 +35,14 @@ class TripletDataset:
     (:func:`covio.data.gating.gate_sequence`); each run of three consecutive kept frames is a
     triplet, with the carried-over distances. ``strides`` other than 1 add the triplets of
     every ``s``-th kept frame, ``(k − s, k, k + s)``, their distances the sums of the ``s``
-    steps between (see :attr:`PretrainConfig.strides`). ``dataset[i]`` is a
-    :class:`TripletBatch` of one.
+    steps between (see :attr:`PretrainConfig.strides`). With ``gyro`` each triplet also carries
+    the gyro's rotation of its two pairs, integrated over every frame between (the gyro rotation
+    loss's targets; :attr:`TripletBatch.rotations`). ``dataset[i]`` is a :class:`TripletBatch`
+    of one.
+
+    Raises:
+        covio.data.DataError: with ``gyro``, naming the sequence, frame and field, where a
+            frame has no gyro.
     """
 
     def __init__(
@@ -44,6 +54,7 @@ class TripletDataset:
         *,
         skip_bad_frames: bool = False,
         strides: Sequence[int] = (1,),
+        gyro: bool = False,
     ) -> None:
         if not strides or any(int(s) < 1 for s in strides):
             raise ValueError(f"strides must be integers >= 1, got {list(strides)}")
@@ -52,19 +63,34 @@ class TripletDataset:
         for seq in sequences:
             skipped: list[tuple[int, str]] = []
             frames = iter_frames(seq, skip_bad_frames=skip_bad_frames, skipped=skipped)
-            kept = [
-                (resize_frame(frame, height, width), distance)
-                for _, frame, distance in gate_sequence((f for _, f in frames), min_distance_m)
-            ]
+            integrator = RotationIntegrator() if gyro else None
+            kept = []
+            # ``R_prevkept_cur`` of every kept frame: the gyro over all frames since the last.
+            turns: list[np.ndarray] = []
+            for _, frame, distance in gate_sequence(
+                _integrated(frames, integrator, seq.name), min_distance_m
+            ):
+                kept.append((resize_frame(frame, height, width), distance))
+                if integrator is not None:
+                    turns.append(integrator.take())
             self.bad_frames += [(seq.name, index, message) for index, message in skipped]
             for stride in strides:
                 for k in range(stride, len(kept) - stride):
                     before = sum(kept[j][1] for j in range(k - stride + 1, k + 1))
                     after = sum(kept[j][1] for j in range(k + 1, k + stride + 1))
+                    rotations = None
+                    if integrator is not None:
+                        rotations = np.stack(
+                            [
+                                _pair_rotation(turns[k - stride + 1 : k + 1]),
+                                _pair_rotation(turns[k + 1 : k + stride + 1]),
+                            ]
+                        )
                     self.triplets.append(
                         _Triplet(
                             (kept[k - stride][0], kept[k][0], kept[k + stride][0]),
                             (before, after),
+                            rotations,
                         )
                     )
         if not self.triplets:
@@ -79,12 +105,44 @@ class TripletDataset:
         if index not in self._cache:
             t = self.triplets[index]
             self._cache[index] = TripletBatch.from_frames(
-                *t.frames, height=self.height, width=self.width, distances_m=t.distances_m
+                *t.frames,
+                height=self.height,
+                width=self.width,
+                distances_m=t.distances_m,
+                rotations=t.rotations,
             )
         return self._cache[index]
 
     def batch(self, indices: Sequence[int]) -> TripletBatch:
         return TripletBatch.collate([self[i] for i in indices])
+
+
+def _integrated(
+    frames: Iterator[tuple[int, Frame]], integrator: RotationIntegrator | None, name: str
+) -> Iterator[Frame]:
+    """The frames of ``frames``, each offered to ``integrator`` first (errors name the
+    sequence and the frame)."""
+    for index, frame in frames:
+        if integrator is not None:
+            try:
+                integrator.offer(frame)
+            except DataError as error:
+                raise DataError(
+                    f"{error.message} (the gyro rotation loss needs a gyro in every frame)",
+                    source=name,
+                    frame=index,
+                    field=error.field,
+                ) from error
+        yield frame
+
+
+def _pair_rotation(turns: list[np.ndarray]) -> np.ndarray:
+    """``(3,)`` PoseNet's rotation (of ``T_later_earlier``) of a pair whose kept-frame steps
+    turned by ``turns`` (each ``R_prev_cur``), axis-angle."""
+    rotation = np.eye(3)
+    for turn in turns:
+        rotation = rotation @ turn
+    return so3_log(rotation.T)
 
 
 def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:

@@ -19,6 +19,7 @@ LOG_FIELDS = [
     "photometric",
     "smoothness",
     "velocity",
+    "rotation",
     "still",
     "lr",
     "seconds",

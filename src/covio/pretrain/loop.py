@@ -95,6 +95,7 @@ def pretrain(
             config.min_distance_m,
             skip_bad_frames=skip_bad_frames,
             strides=config.strides,
+            gyro=config.loss.rotation_weight > 0,
         )
         params = [p for p in nets.parameters() if p.requires_grad]
         optimizer = torch.optim.Adam(params, lr=config.learning_rate)
@@ -310,6 +311,7 @@ def _train_epoch(run: _Run, model: nn.Module, epoch: int, steps: int, writer: An
             "photometric": terms.photometric.mean().item(),
             "smoothness": terms.smoothness.mean().item(),
             "velocity": terms.velocity.mean().item(),
+            "rotation": 0.0 if terms.rotation is None else terms.rotation.mean().item(),
             "still": still_loss.item(),
         }
         for k, v in values.items():

@@ -43,6 +43,8 @@ class ReplaySample:
         distances_m: ``(2,)`` IMU distances t-2 → t-1 and t-1 → t in metres.
         feature: ``(d,)`` the L2-normalised DepthNet-encoder feature of the centre image.
         meta: free-form JSON-serialisable information (sequence, frame index, ...).
+        rotations: optional ``(2, 3)`` the gyro's rotations of the two pairs (axis-angle,
+            radians; :attr:`covio.batch.TripletBatch.rotations`), for the gyro rotation loss.
     """
 
     key: str
@@ -51,6 +53,7 @@ class ReplaySample:
     distances_m: np.ndarray
     feature: np.ndarray
     meta: dict[str, Any] = field(default_factory=dict)
+    rotations: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -212,6 +215,8 @@ class ReplayBuffer:
                     "meta": s.meta,
                 }
             )
+            if s.rotations is not None:
+                entries[-1]["rotations"] = np.asarray(s.rotations, dtype=np.float64).tolist()
         index = {
             "version": BUFFER_FORMAT_VERSION,
             "selector": state,
@@ -278,6 +283,7 @@ class ReplayBuffer:
                 distances_m=np.array(entry["distances_m"]),
                 feature=sample_features[row],
                 meta=entry["meta"],
+                rotations=_rotations(entry, index_path, key),
             )
             buf._files[key] = entry["file"]
             buf._sizes[key] = int(entry["bytes"])
@@ -293,3 +299,16 @@ class ReplayBuffer:
             shutil.rmtree(directory)
         self.save(directory)
         return ReplayBuffer.load(directory)
+
+
+def _rotations(entry: dict[str, Any], index_path: Path, key: str) -> np.ndarray | None:
+    """A sample entry's gyro rotations ``(2, 3)`` (absent: none, as in buffers written before
+    the gyro rotation loss)."""
+    if entry.get("rotations") is None:
+        return None
+    rotations = np.asarray(entry["rotations"], dtype=np.float64)
+    if rotations.shape != (2, 3):
+        raise ReplayBufferError(
+            f"{index_path}: sample {key!r}: rotations: expected (2, 3), got {rotations.shape}"
+        )
+    return rotations
