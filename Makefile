@@ -11,10 +11,12 @@ install: $(STAMP)
 
 # torch/torchvision are installed first, pinned to the releases that install from local files
 # here; the project's own range admits them, so the second step installs no other torch.
+# --no-compile: pip skips byte-compiling the 6 GB of packages (half the install's time here,
+# 205 s against 110 s); Python compiles what it imports, once, on first use.
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q torch==2.14.1 torchvision==0.29.1
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q --no-compile torch==2.14.1 torchvision==0.29.1
+	$(PY) -m pip install -q --no-compile -e '.[test]'
 	touch $(STAMP)
 
 # The whole suite, in parallel: one worker per core (pytest-xdist; each with its share of the

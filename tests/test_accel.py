@@ -75,7 +75,7 @@ def test_autocast_runs_convolutions_in_the_precision_only_inside() -> None:
 
 
 def test_memory_format_changes_strides_not_values() -> None:
-    nets = Networks(ModelConfig(height=64, width=64))
+    nets = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
     reference = copy.deepcopy(nets).eval()
     set_memory_format(nets, True).eval()
     weight = nets.depth_decoder.upconv_4_0.conv.conv.weight
@@ -98,7 +98,7 @@ def test_bf16_learner_follows_fp32() -> None:
     """Same frames, same start: bf16 autocast learns like float32 (losses within a few per
     cent, the same poses to a few millimetres) and keeps what must be float32 in float32."""
     torch.manual_seed(0)
-    start = Networks(ModelConfig(height=64, width=64))
+    start = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
     frames = _frames()
     runs = {}
     for precision in ("fp32", "bf16"):
@@ -133,7 +133,7 @@ def test_bf16_learner_follows_fp32() -> None:
 
 
 def test_fp16_on_the_cpu_is_refused_with_a_message() -> None:
-    nets = Networks(ModelConfig(height=64, width=64))
+    nets = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
     with pytest.raises(ValueError, match="fp16 needs a CUDA device"):
         Learner(nets, OnlineConfig(precision="fp16"), device="cpu")
 
@@ -150,6 +150,7 @@ def test_pretraining_step_in_bf16(tmp_path: Path) -> None:
         batch_size=2,
         max_steps_per_epoch=2,
         pose_warmup_steps=0,
+        backbone="tiny",
     )
     losses = {}
     for precision in ("fp32", "bf16"):
@@ -180,7 +181,7 @@ def _covio(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, str]:
 def test_cli_refuses_a_missing_device_and_fp16_on_the_cpu(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    save_checkpoint(Networks(ModelConfig(height=64, width=64)), tmp_path / "ckpt")
+    save_checkpoint(Networks(ModelConfig(height=64, width=64, backbone="tiny")), tmp_path / "ckpt")
     common = ["--checkpoint", str(tmp_path / "ckpt")]
     adapt = ["adapt", "synth:forest_road:frames=4", *common, "--out", str(tmp_path / "r")]
     status, err = _covio(capsys, *adapt, "--device", "cuda:1")
@@ -206,7 +207,7 @@ def test_infer_in_bf16_gives_the_fp32_depth_and_pose(
     from PIL import Image
 
     torch.manual_seed(1)
-    save_checkpoint(Networks(ModelConfig(height=64, width=96)), tmp_path / "ckpt")
+    save_checkpoint(Networks(ModelConfig(height=64, width=96, backbone="tiny")), tmp_path / "ckpt")
     seq = SyntheticSequence("sunny_city", frames=2, height=64, width=96, seed=2)
     for i in range(2):
         Image.fromarray(seq[i].image).save(tmp_path / f"{i}.png")

@@ -22,7 +22,7 @@ H = W = 64
 @pytest.fixture(scope="module")
 def networks() -> Networks:
     torch.manual_seed(0)
-    return Networks(ModelConfig(height=H, width=W))
+    return Networks(ModelConfig(height=H, width=W, backbone="tiny"))
 
 
 def _drive_frames(count: int = 40, gyro: bool = True) -> list[Frame]:

@@ -128,7 +128,9 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     torch.manual_seed(0)
     root = tmp_path_factory.mktemp("buffer_run")
-    ckpt = save_checkpoint(Networks(ModelConfig(height=64, width=64)), root / "ckpt")
+    ckpt = save_checkpoint(
+        Networks(ModelConfig(height=64, width=64, backbone="tiny")), root / "ckpt"
+    )
     # θ above 1: every offered triplet is kept, so the buffer holds each offer's feature.
     config = OnlineConfig(update_cycles=1, replay=ReplayConfig(threshold=1.01))
     AdaptRun(root / "run", ckpt, ["synth:forest_road:frames=6"], config, lengths_m=(1.0,)).run(

@@ -61,7 +61,11 @@ def test_adapt_with_a_covz_checkpoint(tmp_path: Path, capsys) -> None:
     from covio.models import ModelConfig, Networks
     from covio.pretrained import save_covz
 
-    covz = save_covz(Networks(ModelConfig(height=64, width=96)), tmp_path / "x.covz", preset=None)
+    covz = save_covz(
+        Networks(ModelConfig(height=64, width=96, backbone="tiny")),
+        tmp_path / "x.covz",
+        preset=None,
+    )
     argv = ["adapt", "synth:night_city:frames=3", "--checkpoint", str(covz), "--no-progress"]
     assert main([*argv, "--out", str(tmp_path / "run"), "--lengths-m", "1", "2"]) == 0
     assert (tmp_path / "run" / "run.json").is_file()
@@ -86,7 +90,11 @@ def test_checkpoint_info_of_a_covz_file_and_the_shipped_model(tmp_path: Path, ca
     from covio.models import ModelConfig, Networks
     from covio.pretrained import save_covz
 
-    covz = save_covz(Networks(ModelConfig(height=64, width=96)), tmp_path / "x.covz", preset=None)
+    covz = save_covz(
+        Networks(ModelConfig(height=64, width=96, backbone="tiny")),
+        tmp_path / "x.covz",
+        preset=None,
+    )
     assert main(["checkpoint", "info", str(covz)]) == 0
     out = capsys.readouterr().out
     assert "format:      covz" in out and "96x64" in out
@@ -126,7 +134,9 @@ def test_infer_on_a_truncated_png(truncated_kitti: Path, tmp_path: Path, capsys)
     from covio.models import ModelConfig, Networks
     from covio.models.checkpoint import save_checkpoint
 
-    ckpt = save_checkpoint(Networks(ModelConfig(height=64, width=96)), tmp_path / "ckpt")
+    ckpt = save_checkpoint(
+        Networks(ModelConfig(height=64, width=96, backbone="tiny")), tmp_path / "ckpt"
+    )
     png = truncated_kitti / "sequences" / "00" / "image_2" / "000002.png"
     argv = ["infer", "--checkpoint", str(ckpt), str(png), "--out", str(tmp_path / "out")]
     user_error(capsys, argv, "000002.png", "unreadable image")

@@ -30,7 +30,8 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch.manual_seed(0)
     return save_checkpoint(
-        Networks(ModelConfig(height=64, width=64)), tmp_path_factory.mktemp("ckpt") / "ckpt"
+        Networks(ModelConfig(height=64, width=64, backbone="tiny")),
+        tmp_path_factory.mktemp("ckpt") / "ckpt",
     )
 
 

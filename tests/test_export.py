@@ -150,23 +150,33 @@ def _write_png(path: Path, seed: int) -> Path:
 def test_infer_backends_give_the_same_outputs(
     shipped: Networks, exported: Path, tmp_path: Path
 ) -> None:
-    ckpt = tmp_path / "ckpt"
-    save_checkpoint(shipped, ckpt)
+    """The shipped model's export folder, and a (tiny) checkpoint that the backend exports on
+    the fly, each against PyTorch on the same images."""
+    torch.manual_seed(3)
+    tiny = Networks(ModelConfig(height=64, width=64, backbone="tiny")).eval()
+    shipped_ckpt, tiny_ckpt = save_checkpoint(shipped, tmp_path / "s"), tmp_path / "tiny"
+    save_checkpoint(tiny, tiny_ckpt)
     first, second = _write_png(tmp_path / "a.png", 1), _write_png(tmp_path / "b.png", 5)
     common = [str(first), str(second), "--device", "cpu"]
-    assert main(["infer", "--checkpoint", str(ckpt), *common, "--out", str(tmp_path / "t")]) == 0
-    # an export folder, and a checkpoint that the backend exports on the fly
-    for name, source in (("o", exported), ("c", ckpt)):
+    for name, source, torch_source, nets in (
+        ("o", exported, shipped_ckpt, shipped),
+        ("c", tiny_ckpt, tiny_ckpt, tiny),
+    ):
+        reference = tmp_path / f"torch_{name}"
+        assert (
+            main(["infer", "--checkpoint", str(torch_source), *common, "--out", str(reference)])
+            == 0
+        )
         argv = ["infer", "--checkpoint", str(source), *common, "--out", str(tmp_path / name)]
         assert main([*argv, "--backend", "onnxruntime"]) == 0
         for file in ("disparity.npy", "depth.npy"):
-            torch_out = np.load(tmp_path / "t" / file)
+            torch_out = np.load(reference / file)
             onnx_out = np.load(tmp_path / name / file)
-            assert onnx_out.shape == (shipped.config.height, shipped.config.width)
+            assert onnx_out.shape == (nets.config.height, nets.config.width)
             # depth relative to itself (see check_onnx); the torch path runs channels-last
             rtol, atol = (TOLERANCE, 0.0) if file == "depth.npy" else (0.0, TOLERANCE)
             np.testing.assert_allclose(onnx_out, torch_out, rtol=rtol, atol=atol)
-        torch_pose = np.loadtxt(tmp_path / "t" / "pose.txt")
+        torch_pose = np.loadtxt(reference / "pose.txt")
         onnx_pose = np.loadtxt(tmp_path / name / "pose.txt")
         np.testing.assert_allclose(onnx_pose, torch_pose, atol=TOLERANCE)
 

@@ -34,7 +34,7 @@ GYRO = OnlineConfig(gyro="loss", loss=LossConfig(rotation_weight=1.0), update_cy
 @pytest.fixture(scope="module")
 def networks() -> Networks:
     torch.manual_seed(0)
-    return Networks(ModelConfig(height=H, width=W))
+    return Networks(ModelConfig(height=H, width=W, backbone="tiny"))
 
 
 def _relative_rotation(pose_earlier: np.ndarray, pose_later: np.ndarray) -> np.ndarray:
@@ -74,7 +74,9 @@ def _random_batch(rotations: torch.Tensor | None) -> TripletBatch:
 
 
 def test_the_term_adds_its_weight_times_the_rotation_loss():
-    outputs = ModelConfig(height=64, width=64).depth_outputs  # scales and depth range only
+    outputs = ModelConfig(
+        height=64, width=64, backbone="tiny"
+    ).depth_outputs  # scales and depth range only
     disparities = [torch.rand(2, 1, 16 // 2**s, 32 // 2**s) for s in outputs.scales]
     axis_angle = torch.tensor([[[0.0, 0.01, 0.0], [0.0, 0.02, 0.0]]] * 2)
     translation = torch.tensor([[[0.0, 0.0, 0.5]] * 2] * 2)

@@ -30,7 +30,7 @@ FAST = OnlineConfig(update_cycles=1, replay=ReplayConfig(threshold=1.01))
 @pytest.fixture(scope="module")
 def networks() -> Networks:
     torch.manual_seed(0)
-    return Networks(ModelConfig(height=H, width=W))
+    return Networks(ModelConfig(height=H, width=W, backbone="tiny"))
 
 
 @pytest.fixture(scope="module")

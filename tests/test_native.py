@@ -229,7 +229,7 @@ def test_learner_with_the_native_kernel_equals_the_torch_kernels(monkeypatch):
     from covio.synth import SyntheticSequence
 
     torch.manual_seed(0)
-    networks = Networks(ModelConfig(height=64, width=64))
+    networks = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
     seq = SyntheticSequence("forest_road", frames=6, height=64, width=64, seed=1)
     frames = [seq[i] for i in range(len(seq))]
     outputs = []

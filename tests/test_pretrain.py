@@ -26,13 +26,15 @@ synth = pytest.importorskip("covio.synth")
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
-# The smallest run: 64x64 (the smallest size the networks take), two steps of two triplets.
-# Every epoch writes a checkpoint and the run state (~420 MB for the two ResNet-18s), which
-# costs more than its steps: the tests share the runs below where they can.
+# The smallest run: 64x64 (the smallest size the networks take), two steps of two triplets,
+# with the narrow test backbone (``tiny``: 3.8 M parameters, against 28 M with the ResNet-18s,
+# whose checkpoint and run state cost more to write each epoch than the steps). The tests share
+# the runs below where they can.
 TINY = PretrainConfig(
     frames=14,
     height=64,
     width=64,
+    backbone="tiny",
     epochs=1,
     batch_size=2,
     max_steps_per_epoch=2,
@@ -140,7 +142,8 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(tmp_path: Path, free_p
         from covio.pretrain import PretrainConfig, pretrain
         torch.set_num_threads(1)
         config = PretrainConfig(frames=14, height=64, width=64, epochs=1, batch_size=1,
-                                max_steps_per_epoch=2, pose_warmup_steps=2, still_pairs=True)
+                                max_steps_per_epoch=2, pose_warmup_steps=2, still_pairs=True,
+                                backbone="tiny")
         nets = pretrain(config, {str(tmp_path / "run")!r}, progress=False)
         torch.save(nets.state_dict(), {str(tmp_path)!r} + f"/rank{{os.environ['RANK']}}.pt")
     """)
@@ -200,9 +203,10 @@ def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> 
 
     Compared with the same networks before training (covio's head initialisation) and with
     PyTorch's default initialisation (the reference's): lower photometric loss, lower depth
-    AbsRel (median-scaled) and lower frame-to-frame translation error. Measured (one thread):
-    AbsRel 0.92 -> 0.63, translation error 0.24 m -> 0.07 m, photometric 0.0242 -> 0.0211;
-    after 60 steps AbsRel was still 0.86 (100 steps at 64x128 were 2.5 times the cost).
+    AbsRel (median-scaled) and lower frame-to-frame translation error. Measured (one thread,
+    the tiny backbone): AbsRel 0.92 -> 0.62, translation error 0.24 m -> 0.04 m, photometric
+    0.0252 -> 0.0216 (with ResNet-18s: 0.92 -> 0.63, 0.24 -> 0.07 m, 0.0242 -> 0.0211, at three
+    times the cost; after 60 steps AbsRel was still 0.86 there).
     """
     from covio.models.bundle import Networks
     from covio.pretrain import TripletDataset, evaluate
@@ -216,6 +220,7 @@ def test_pretraining_lowers_photometric_loss_and_depth_error(tmp_path: Path) -> 
         max_steps_per_epoch=20,
         seed=0,
         pose_warmup_steps=0,  # the paper's schedule
+        backbone="tiny",
     )
     held_out = TripletDataset(
         [synth.SyntheticSequence("sunny_city", frames=30, height=64, width=64, seed=1000)],
@@ -344,7 +349,7 @@ def test_init_from_starts_at_the_checkpoints_weights_at_another_resolution(tmp_p
     from covio.models.checkpoint import save_checkpoint
 
     torch.manual_seed(5)
-    start = Networks(ModelConfig(height=64, width=128))
+    start = Networks(ModelConfig(height=64, width=128, backbone="tiny"))
     path = save_checkpoint(start, tmp_path / "start")
     # No epoch: the run's weights are exactly the checkpoint's, at the run's own resolution.
     frozen = dataclasses.replace(TINY, init_from=str(path), epochs=0)
@@ -355,8 +360,9 @@ def test_init_from_starts_at_the_checkpoints_weights_at_another_resolution(tmp_p
     tuned = pretrain(dataclasses.replace(frozen, epochs=1), tmp_path / "b", progress=False)
     assert any(not torch.equal(tuned.state_dict()[k], v) for k, v in start.state_dict().items())
     # the checkpoint must have the run's backbone and scales (a one-scale one here)
-    other = save_checkpoint(Networks(ModelConfig(height=64, width=64, scales=(0,))), tmp_path / "s")
-    with pytest.raises(ValueError, match=r"backbone resnet18 scales \[0\], but"):
+    one_scale = ModelConfig(height=64, width=64, scales=(0,), backbone="tiny")
+    other = save_checkpoint(Networks(one_scale), tmp_path / "s")
+    with pytest.raises(ValueError, match=r"backbone tiny scales \[0\], but"):
         pretrain(dataclasses.replace(TINY, init_from=str(other)), tmp_path / "c", progress=False)
 
 
@@ -425,9 +431,9 @@ def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_p
         config: PretrainConfig = config,
     ) -> tuple[Networks, Networks, list[dict[str, float]]]:
         torch.manual_seed(1)
-        nets = Networks(ModelConfig(height=64, width=64))
+        nets = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
         nets.initialise_heads()
-        before = Networks(ModelConfig(height=64, width=64))
+        before = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
         before.load_state_dict(nets.state_dict())
         rows = pose_warmup(
             nets, dataset, config, torch.Generator().manual_seed(0), torch.device("cpu")
@@ -436,8 +442,9 @@ def test_pose_warmup_fits_posenet_to_the_imu_distances_and_leaves_depthnet(tmp_p
 
     before, nets, rows = warmed()
     assert [r["step"] for r in rows] == list(range(1, 81))
-    # Measured: 0.50 -> 0.41 with one torch thread, 0.50 -> 0.31 with two (40 steps were not
-    # enough with one thread: 0.49; the run's path depends on the float summation order).
+    # Measured with the tiny backbone: 0.50 -> 0.28 with one torch thread (with ResNet-18s
+    # 0.50 -> 0.41, and 40 steps were not enough: 0.49; the run's path depends on the float
+    # summation order).
     start_loss, end_loss = velocity_on_all(before), velocity_on_all(nets)
     assert end_loss < 0.9 * start_loss, (start_loss, end_loss)
     nets.eval()
@@ -522,6 +529,7 @@ def test_still_pairs_add_a_frame_with_itself_at_zero_speed(tmp_path: Path) -> No
         learning_rate=1e-3,
         max_steps_per_epoch=8,
         loss=LossConfig(velocity_weight=1.0),
+        backbone="resnet18",  # measured with it (the tiny one: 0.50 against 0.58 m)
     )
 
     def run(still_pairs: bool) -> tuple[list[dict[str, str]], list[float], float]:
@@ -587,7 +595,9 @@ def test_a_run_from_shipped_records_which_file_that_was(one_epoch: Run, tmp_path
 
     from covio.pretrained import SHIPPED
 
-    config = dataclasses.replace(TINY, init_from="shipped", max_steps_per_epoch=1)
+    config = dataclasses.replace(
+        TINY, init_from="shipped", max_steps_per_epoch=1, backbone="resnet18"
+    )
     pretrain(config, tmp_path / "run", progress=False)
     meta = json.loads((tmp_path / "run" / "checkpoints" / "epoch_001" / "covio.json").read_text())
     assert meta["metadata"]["init_from_file"] == SHIPPED

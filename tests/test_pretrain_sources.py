@@ -33,6 +33,8 @@ def test_pretrain_on_a_kitti_layout_source(tmp_path) -> None:
             "64",
             "--width",
             "64",
+            "--backbone",
+            "tiny",
             "--epochs",
             "1",
             "--max-steps-per-epoch",
@@ -65,7 +67,7 @@ def test_pretrain_source_takes_a_synthetic_spec_and_skips_bad_frames(tmp_path, c
     png.write_bytes(png.read_bytes()[:100])
     argv = ["pretrain", "--height", "64", "--width", "64", "--epochs", "1"]
     argv += ["--max-steps-per-epoch", "1", "--batch-size", "2", "--no-progress"]
-    argv += ["--pose-warmup-steps", "0"]
+    argv += ["--pose-warmup-steps", "0", "--backbone", "tiny"]
     bad = [*argv, "--out", str(tmp_path / "a"), "--source", str(tmp_path / "data")]
     assert main(bad) == 1
     err = capsys.readouterr().err

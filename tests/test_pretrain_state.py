@@ -30,6 +30,7 @@ TINY = PretrainConfig(
     max_steps_per_epoch=1,
     pose_warmup_steps=0,
     jitter_probability=0.0,
+    backbone="tiny",
 )
 
 

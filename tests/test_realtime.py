@@ -45,7 +45,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 @pytest.fixture(scope="module")
 def nets() -> Networks:
     torch.manual_seed(0)
-    return Networks(ModelConfig(height=H, width=W)).eval()
+    return Networks(ModelConfig(height=H, width=W, backbone="tiny")).eval()
 
 
 def _frames(n: int, speed_mps: float = 5.0, rate_hz: float = 10.0, seed: int = 0) -> list[Frame]:
@@ -181,7 +181,7 @@ def test_no_torn_read_under_full_speed_writer() -> None:
 # ---------------------------------------------------------------------- predictor, gating
 def test_predictor_swaps_in_published_weights_between_frames(nets: Networks) -> None:
     torch.manual_seed(1)
-    other = Networks(ModelConfig(height=H, width=W)).eval()
+    other = Networks(ModelConfig(height=H, width=W, backbone="tiny")).eval()
     other.pose_encoder.load_state_dict(nets.pose_encoder.state_dict())
     decoder = {f"pose_decoder.{k}": v.clone() for k, v in nets.pose_decoder.state_dict().items()}
     frames = _frames(3)

@@ -43,7 +43,7 @@ FAST = OnlineConfig(update_cycles=1, replay=ReplayConfig(threshold=1.01))
 @pytest.fixture(scope="module")
 def networks() -> Networks:
     torch.manual_seed(0)
-    return Networks(ModelConfig(height=H, width=W))
+    return Networks(ModelConfig(height=H, width=W, backbone="tiny"))
 
 
 def _pose(x: float, yaw: float = 0.0) -> np.ndarray:
@@ -440,7 +440,9 @@ def test_run_takes_the_depth_range_from_the_checkpoint(tmp_path: Path) -> None:
     from covio.cli import main
 
     torch.manual_seed(1)
-    nets = Networks(ModelConfig(height=H, width=W, min_depth_m=0.5, max_depth_m=50.0))
+    nets = Networks(
+        ModelConfig(height=H, width=W, min_depth_m=0.5, max_depth_m=50.0, backbone="tiny")
+    )
     ckpt = save_checkpoint(nets, tmp_path / "ckpt")
     argv = ["--checkpoint", str(ckpt), "--update-cycles", "1", "--lengths", "1", "--no-weights"]
     seq = "synth:forest_road:seed=1:frames=4"

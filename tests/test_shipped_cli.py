@@ -24,7 +24,7 @@ FAST = ["--update-cycles", "1", "--lengths-m", "1", "--no-weights"]
 @pytest.mark.heavy  # seconds: a conversion of the shipped model / a pretraining run
 def test_convert_to_covz_and_back(tmp_path: Path) -> None:
     torch.manual_seed(0)
-    nets = Networks(ModelConfig(height=64, width=64))
+    nets = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
     source = save_checkpoint(nets, tmp_path / "ckpt")
     covz = tmp_path / "m.covz"
     assert main(["checkpoint", "convert", str(source), "--output", str(covz), "--fast"]) == 0
@@ -66,7 +66,7 @@ def test_lineage_keeps_every_stage_s_recipe(tmp_path: Path, monkeypatch, capsys)
     from covio.models.checkpoint import SHIPPED_NAME
     from covio.pretrained import SHIPPED, lineage, load_covz, save_covz, shipped_metadata
 
-    nets = Networks(ModelConfig(height=64, width=64))
+    nets = Networks(ModelConfig(height=64, width=64, backbone="tiny"))
     first = save_covz(nets, tmp_path / "first.covz", {"pretrain": {"stage": 1}}, preset=None)
     second = save_checkpoint(
         nets, tmp_path / "second", metadata={"pretrain": {"stage": 2, "init_from": str(first)}}

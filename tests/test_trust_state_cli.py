@@ -47,7 +47,9 @@ def _argv(ckpt: Path, run: Path, *extra: str) -> list[str]:
 
 def test_adapt_refuses_an_unsafe_state_unless_trusted(tmp_path, capsys):
     torch.manual_seed(0)
-    ckpt = save_checkpoint(Networks(ModelConfig(height=64, width=64)), tmp_path / "ckpt")
+    ckpt = save_checkpoint(
+        Networks(ModelConfig(height=64, width=64, backbone="tiny")), tmp_path / "ckpt"
+    )
     run = tmp_path / "run"
     assert main(_argv(ckpt, run)) == 0
     (state_file,) = run.glob("state/gen-*/learner/learner.pt")

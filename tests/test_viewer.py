@@ -40,7 +40,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 @pytest.fixture(scope="module")
 def networks() -> Networks:
     torch.manual_seed(0)
-    return Networks(ModelConfig(height=H, width=W))
+    return Networks(ModelConfig(height=H, width=W, backbone="tiny"))
 
 
 def _run(networks: Networks, observer: LiveView | None) -> np.ndarray:

@@ -201,7 +201,9 @@ def adapted_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch.set_num_threads(1)
     torch.manual_seed(0)
     root = tmp_path_factory.mktemp("adapted")
-    ckpt = save_checkpoint(Networks(ModelConfig(height=64, width=64)), root / "ckpt")
+    ckpt = save_checkpoint(
+        Networks(ModelConfig(height=64, width=64, backbone="tiny")), root / "ckpt"
+    )
     config = OnlineConfig(update_cycles=1, replay=ReplayConfig(threshold=1.01))
     try:
         AdaptRun(root / "run", ckpt, ["synth:forest_road:frames=6"], config, lengths_m=(1.0,)).run(

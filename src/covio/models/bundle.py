@@ -49,7 +49,9 @@ class ModelConfig:
     """What is needed to rebuild the networks and use them.
 
     Attributes:
-        backbone: DepthNet encoder (``resnet18`` default; ``resnet34``, ``resnet50``).
+        backbone: DepthNet encoder (``resnet18`` default; ``resnet34``, ``resnet50``; ``tiny``, a
+            narrow ResNet-10 for tests and quick experiments: :func:`~covio.models.encoder.
+            resnet_tiny`).
         pose_backbone: PoseNet encoder (default: same as ``backbone``).
         height, width: network input resolution in pixels (multiples of 32, at least 64).
         scales: decoder output scales.
