@@ -160,3 +160,37 @@ def test_depth_to_disp_inverts_disp_to_depth() -> None:
         depth_to_disp(0.05, 0.1, None)
     with pytest.raises(ValueError, match="outside the depth range"):
         depth_to_disp(80.0, 0.1, 80.0)
+
+
+def test_the_tiny_backbone_is_a_narrow_resnet_with_the_same_pyramid(tmp_path: Path) -> None:
+    from covio.models import encoder_channels, load_checkpoint, save_checkpoint
+
+    torch.manual_seed(0)
+    nets = Networks(_tiny_config(backbone="tiny"))
+    x = torch.rand(2, 3, 64, 64)
+    features = nets.depth_encoder(x)
+    assert encoder_channels("tiny") == (16, 16, 32, 64, 128)
+    assert [tuple(f.shape) for f in features] == [
+        (2, 16, 32, 32),
+        (2, 16, 16, 16),
+        (2, 32, 8, 8),
+        (2, 64, 4, 4),
+        (2, 128, 2, 2),
+    ]
+    pose_features = nets.pose_encoder(torch.cat([x, x], 1))
+    assert pose_features[0].shape == (2, 16, 32, 32)
+    # one basic block per stage: 8 convolutions of 3x3 and the 7x7 stem, 3 downsamples
+    convs = [m for m in nets.depth_encoder.resnet.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == 1 + 8 + 3
+    encoder_params = sum(p.numel() for p in nets.depth_encoder.parameters() if p.requires_grad)
+    assert encoder_params < 0.05 * sum(
+        p.numel() for p in ResnetEncoder("resnet18").parameters() if p.requires_grad
+    )
+    # the whole model through the covio checkpoint format, outputs and all
+    loaded = load_checkpoint(save_checkpoint(nets, tmp_path / "ckpt"))
+    assert loaded.config.backbone == "tiny"
+    with torch.no_grad():
+        for a, b in zip(nets.eval().disparities(x), loaded.eval().disparities(x), strict=True):
+            torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="no pretrained weights"):
+        ResnetEncoder("tiny", 1, tmp_path / "imagenet.pth")

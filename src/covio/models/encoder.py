@@ -112,6 +112,8 @@ class ResnetEncoder(nn.Module):
             )
             nn.init.kaiming_normal_(self.resnet.conv1.weight, mode="fan_out", nonlinearity="relu")
         if weights_path is not None:
+            if backbone == "tiny":
+                raise ValueError(f"{weights_path}: the tiny backbone has no pretrained weights")
             self.load_imagenet(weights_path)
         # The classifier is never used; frozen so optimisers and DDP ignore it.
         self.resnet.fc.requires_grad_(False)
