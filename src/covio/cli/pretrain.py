@@ -25,6 +25,7 @@ from covio.cli.options import (
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
+    from covio.models.encoder import BACKBONES
     from covio.pretrain import PretrainConfig
     from covio.synth.randomise import PRESETS
 
@@ -49,7 +50,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--height", type=int, default=d.height)
     parser.add_argument("--width", type=int, default=d.width)
-    parser.add_argument("--backbone", default=d.backbone)
+    parser.add_argument(
+        "--backbone",
+        default=d.backbone,
+        choices=sorted(BACKBONES),
+        help="the encoders (default %(default)s, the paper's; tiny: a narrow ResNet-10 for tests "
+        "and quick experiments)",
+    )
     parser.add_argument("--epochs", type=int, default=d.epochs)
     parser.add_argument("--batch-size", type=int, default=d.batch_size, help="per process")
     renamed = parser.add_argument(
