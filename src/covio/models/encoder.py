@@ -1,9 +1,10 @@
 """ResNet encoders shared by DepthNet and PoseNet.
 
-The torchvision network is held as ``self.resnet`` so that state-dict keys read
-``resnet.layer1.0.conv1.weight`` and map 1:1 onto the published CL-SLAM files (Monodepth2 uses the
-prefix ``encoder.`` instead; :mod:`covio.models.checkpoint` renames). The classification head
-``resnet.fc`` is kept (frozen, unused) only so that those files load without missing keys.
+The ResNet (:mod:`covio.models.resnet`, torchvision's layout) is held as ``self.resnet`` so that
+state-dict keys read ``resnet.layer1.0.conv1.weight`` and map 1:1 onto the published CL-SLAM
+files (Monodepth2 uses the prefix ``encoder.`` instead; :mod:`covio.models.checkpoint` renames).
+The classification head ``resnet.fc`` is kept (frozen, unused) only so that those files load
+without missing keys.
 """
 
 from __future__ import annotations
@@ -12,57 +13,18 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
-import torchvision
 from torch import Tensor, nn
+
+from covio.models.resnet import TINY_WIDTHS, ResNet, resnet18, resnet34, resnet50, resnet_tiny
 
 __all__ = ["BACKBONES", "ResnetEncoder", "encoder_channels"]
 
-TINY_CHANNELS = (16, 16, 32, 64, 128)
-
-
-def resnet_tiny(weights: None = None) -> torchvision.models.ResNet:
-    """A narrow ResNet-10 (one basic block per stage, 16–128 channels; 0.3 M parameters and
-    the unused classifier's 0.13 M, against ResNet-18's 11.7 M): for tests and quick
-    experiments, never the paper's.
-    Laid out as torchvision's ResNet (``conv1`` … ``layer4``, ``fc``), so :class:`ResnetEncoder`
-    runs it unchanged; there are no ImageNet weights for it."""
-    from torchvision.models.resnet import BasicBlock
-
-    if weights is not None:
-        raise ValueError("the tiny backbone has no pretrained weights")
-    net = torchvision.models.ResNet(BasicBlock, [1, 1, 1, 1])
-    stem, *stages = TINY_CHANNELS
-    net.conv1 = nn.Conv2d(3, stem, kernel_size=7, stride=2, padding=3, bias=False)
-    net.bn1 = nn.BatchNorm2d(stem)
-    layers = []
-    inplanes = stem
-    for index, planes in enumerate(stages):
-        stride = 1 if index == 0 else 2
-        downsample = None
-        if stride != 1 or inplanes != planes:
-            downsample = nn.Sequential(
-                nn.Conv2d(inplanes, planes, kernel_size=1, stride=stride, bias=False),
-                nn.BatchNorm2d(planes),
-            )
-        layers.append(nn.Sequential(BasicBlock(inplanes, planes, stride, downsample)))
-        inplanes = planes
-    net.layer1, net.layer2, net.layer3, net.layer4 = layers
-    net.fc = nn.Linear(inplanes, 1000)
-    for module in net.modules():  # torchvision's initialisation, for the replaced layers
-        if isinstance(module, nn.Conv2d):
-            nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")
-        elif isinstance(module, nn.BatchNorm2d):
-            nn.init.constant_(module.weight, 1)
-            nn.init.constant_(module.bias, 0)
-    return net
-
-
 # name -> (constructor, channels of the five feature maps at 1/2, 1/4, 1/8, 1/16, 1/32)
-BACKBONES: dict[str, tuple[Callable[..., torchvision.models.ResNet], tuple[int, ...]]] = {
-    "resnet18": (torchvision.models.resnet18, (64, 64, 128, 256, 512)),
-    "resnet34": (torchvision.models.resnet34, (64, 64, 128, 256, 512)),
-    "resnet50": (torchvision.models.resnet50, (64, 256, 512, 1024, 2048)),
-    "tiny": (resnet_tiny, TINY_CHANNELS),
+BACKBONES: dict[str, tuple[Callable[..., ResNet], tuple[int, ...]]] = {
+    "resnet18": (resnet18, (64, 64, 128, 256, 512)),
+    "resnet34": (resnet34, (64, 64, 128, 256, 512)),
+    "resnet50": (resnet50, (64, 256, 512, 1024, 2048)),
+    "tiny": (resnet_tiny, TINY_WIDTHS),
 }
 
 IMAGE_MEAN = 0.45
