@@ -449,6 +449,11 @@ def test_demo_runs(networks, tmp_path):
     results = json.loads((out / "results.json").read_text())
     assert set(results["results"]) == {"only-source", "no-replay", "covio"}
     assert results["resolution"] == [W, H]
+    # the results name the model that made them: the checkpoint folder's files, hashed
+    from covio.provenance import file_sha256
+
+    hashes = results["provenance"]["model"]["sha256"]
+    assert hashes and all(hashes[name] == file_sha256(ckpt / name) for name in hashes)
     for name in ("night_city_s1", "forest_road_s2"):  # 600x500 px, a line for each mode
         assert_figure_png(out / f"trajectory_{name}.png", (600, 500), series=3)
     assert (out / "runs" / "covio" / "01_forest_road_s2" / "trajectory_kitti.txt").is_file()

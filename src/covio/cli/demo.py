@@ -101,6 +101,7 @@ def run(args: argparse.Namespace) -> int:
         args.out,
         settings,
         source_name=source_name,
+        model_file=args.checkpoint if args.checkpoint is not None else "shipped",
         device=device,
         progress=not args.no_progress,
         on_mode=lambda mode, seconds: print(f"{mode}: {seconds:.0f} s", flush=True),
