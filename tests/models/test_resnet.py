@@ -35,8 +35,6 @@ def test_torchvision_weights_load_key_for_key() -> None:
     ours = resnet.resnet18()
     result = ours.load_state_dict(theirs.state_dict(), strict=True)
     assert not result.missing_keys and not result.unexpected_keys
-    with pytest.raises(ValueError, match="local file"):
-        resnet.resnet18(weights="IMAGENET1K_V1")  # type: ignore[arg-type]
 
 
 def test_loading_a_model_imports_no_torchvision(tmp_path) -> None:

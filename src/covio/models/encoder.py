@@ -62,7 +62,7 @@ class ResnetEncoder(nn.Module):
         self.backbone = backbone
         self.num_input_images = num_input_images
         self.num_ch_enc = encoder_channels(backbone)
-        self.resnet = BACKBONES[backbone][0](weights=None)
+        self.resnet = BACKBONES[backbone][0]()
         if num_input_images > 1:
             self.resnet.conv1 = nn.Conv2d(
                 3 * num_input_images,

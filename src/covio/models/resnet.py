@@ -145,30 +145,20 @@ class ResNet(nn.Module):
         return self.fc(self.avgpool(x).flatten(1))
 
 
-def _no_weights(weights: None) -> None:
-    if weights is not None:
-        raise ValueError("covio's backbones load ImageNet weights from a local file only")
-
-
-def resnet18(weights: None = None) -> ResNet:
-    _no_weights(weights)
+def resnet18() -> ResNet:
     return ResNet(BasicBlock, [2, 2, 2, 2])
 
 
-def resnet34(weights: None = None) -> ResNet:
-    _no_weights(weights)
+def resnet34() -> ResNet:
     return ResNet(BasicBlock, [3, 4, 6, 3])
 
 
-def resnet50(weights: None = None) -> ResNet:
-    _no_weights(weights)
+def resnet50() -> ResNet:
     return ResNet(Bottleneck, [3, 4, 6, 3])
 
 
-def resnet_tiny(weights: None = None) -> ResNet:
+def resnet_tiny() -> ResNet:
     """A narrow ResNet-10 (one basic block per stage, 16–128 channels; 0.3 M parameters and
     the unused classifier's 0.13 M, against ResNet-18's 11.7 M): for tests and quick
     experiments, never the paper's; there are no ImageNet weights for it."""
-    if weights is not None:
-        raise ValueError("the tiny backbone has no pretrained weights")
     return ResNet(BasicBlock, [1, 1, 1, 1], widths=TINY_WIDTHS)
