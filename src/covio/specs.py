@@ -1,7 +1,9 @@
 """Sequence specs: the strings that name the sequences of a run (``covio adapt SEQ ...``).
 
-* ``synth:DOMAIN[:seed=S][:frames=N]``: a built-in synthetic domain (default seed 0, 200
-  frames), rendered at the requested resolution;
+* ``synth:DOMAIN[:drive=NAME][:seed=S][:frames=N]``: a built-in synthetic domain (default seed
+  0, 200 frames), driven its own way or as a drive preset (:mod:`covio.synth.drives`:
+  ``stop_and_go``, ``city``, ``highway``, ``intersection``, ``u_turn``), rendered at the
+  requested resolution;
 * any path that :func:`covio.data.open_source` reads (KITTI, EuRoC, folder, bag, Cityscapes,
   RobotCar), resized to the requested resolution; a path holding several sequences (a KITTI
   root) names all of them, in order.
@@ -31,26 +33,38 @@ class SyntheticSpec:
     domain: str
     seed: int = 0
     frames: int = 200
+    drive: str | None = None  # a drive preset (covio.synth.drives); None: the domain's own
 
     @property
     def name(self) -> str:
-        return f"{self.domain}_s{self.seed}"
+        drive = "" if self.drive is None else f"_{self.drive}"
+        return f"{self.domain}{drive}_s{self.seed}"
+
+    def spec(self) -> str:
+        """The spec string that parses back to this."""
+        drive = "" if self.drive is None else f":drive={self.drive}"
+        return f"synth:{self.domain}{drive}:seed={self.seed}:frames={self.frames}"
 
 
 def parse_synthetic_spec(spec: str) -> SyntheticSpec:
-    """``synth:DOMAIN[:seed=S][:frames=N]`` → :class:`SyntheticSpec` (DataError if malformed)."""
+    """``synth:DOMAIN[:drive=NAME][:seed=S][:frames=N]`` → :class:`SyntheticSpec` (DataError if
+    malformed; the domain and drive names are checked when the sequence is made)."""
     parts = spec.split(":")
     if parts[0] != "synth" or len(parts) < 2 or not parts[1]:
-        raise DataError(f"{spec!r}: expected synth:DOMAIN[:seed=S][:frames=N]")
+        raise DataError(f"{spec!r}: expected synth:DOMAIN[:drive=NAME][:seed=S][:frames=N]")
     values: dict[str, int] = {}
+    drive: str | None = None
     for part in parts[2:]:
         key, sep, value = part.partition("=")
+        if key == "drive" and sep and value:
+            drive = value
+            continue
         if not sep or key not in ("seed", "frames") or not value.lstrip("-").isdigit():
-            raise DataError(f"{spec!r}: bad option {part!r} (seed=S or frames=N)")
+            raise DataError(f"{spec!r}: bad option {part!r} (drive=NAME, seed=S or frames=N)")
         values[key] = int(value)
     if values.get("frames", 1) < 1:
         raise DataError(f"{spec!r}: frames must be >= 1")
-    return SyntheticSpec(parts[1], **values)
+    return SyntheticSpec(parts[1], drive=drive, **values)
 
 
 def safe_name(name: str) -> str:
@@ -75,7 +89,7 @@ def open_sequences(
         if spec.startswith("synth:"):
             parsed = parse_synthetic_spec(spec)
             sequence: Sequence = SyntheticSequence(
-                parsed.domain, parsed.frames, height, width, parsed.seed
+                parsed.domain, parsed.frames, height, width, parsed.seed, drive=parsed.drive
             )
             opened.append((parsed.name, sequence))
             continue

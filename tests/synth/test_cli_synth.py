@@ -48,3 +48,31 @@ def test_unknown_domain_and_missing_out(tmp_path, capsys) -> None:
     assert "Traceback" not in err and err.count("\n") == 1
     assert main(["synth", "--domain", "sunny_city"]) == 2
     assert "covio synth: error: --out is required" in capsys.readouterr().err
+
+
+def test_list_names_every_drive_and_a_drive_renders_and_reads_back(tmp_path, capsys) -> None:
+    from covio.synth import list_drives
+
+    assert run(["--list"]) == 0
+    out = capsys.readouterr().out
+    assert "drives (--drive, synth:DOMAIN:drive=NAME):" in out
+    for name in list_drives():
+        assert f"  {name} " in out
+    argv = ["--domain", "night_city", "--drive", "highway", "--frames", "5", "--height", "16"]
+    argv += ["--width", "48", "--out", str(tmp_path), "--no-progress"]
+    assert run(argv) == 0
+    assert "wrote 5 frames of night_city-highway-seed0" in capsys.readouterr().out
+    back = KittiSequence(tmp_path, "00")
+    direct = SyntheticSequence("night_city", 5, 16, 48, seed=0, drive="highway")
+    np.testing.assert_allclose(back[4].pose, direct[4].pose, atol=1e-8)
+    assert np.linalg.norm(direct[4].pose[:3, 3]) > 4 * 1.9  # highway speed: ≥ 1.9 m per frame
+    text = (tmp_path / "sequences" / "00" / "covio.yaml").read_text()
+    assert "drive: highway" in text
+
+
+def test_unknown_drive_is_a_one_line_error(tmp_path, capsys) -> None:
+    from covio.cli import main
+
+    assert main(["synth", "--drive", "rally", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("covio synth: error: unknown drive 'rally'; built-in: city, highway")

@@ -93,8 +93,9 @@ CHECKPOINT_HELP = (
     "'shipped' (the model shipped with covio)"
 )
 SPEC_HELP = (
-    "sequences in order: synth:DOMAIN[:seed=S][:frames=N] (built-in synthetic world, default "
-    "seed 0 and 200 frames) or any path covio data info reads"
+    "sequences in order: synth:DOMAIN[:drive=D][:seed=S][:frames=N] (built-in synthetic world, "
+    "default seed 0 and 200 frames, the domain's own drive or a preset D of covio synth --list) "
+    "or any path covio data info reads"
 )
 
 Parser = argparse.ArgumentParser | argparse._ArgumentGroup
@@ -197,15 +198,18 @@ def _sequence_spec(text: str) -> str:
 
 
 def check_sequence_specs(specs: Sequence[str]) -> None:
-    """Raise :class:`~covio.errors.OptionError` for a ``synth:`` spec whose domain is unknown
-    (or whose domain file is bad), before anything is loaded."""
+    """Raise :class:`~covio.errors.OptionError` for a ``synth:`` spec whose domain or drive is
+    unknown (or whose domain or drive file is bad), before anything is loaded."""
     from covio.specs import parse_synthetic_spec
-    from covio.synth import load_domain
+    from covio.synth import load_domain, load_drive
 
     for spec in specs:
         if spec.startswith("synth:"):
             try:
-                load_domain(parse_synthetic_spec(spec).domain)
+                parsed = parse_synthetic_spec(spec)
+                load_domain(parsed.domain)
+                if parsed.drive is not None:
+                    load_drive(parsed.drive)
             except ValueError as exc:  # covio.synth's error for an unknown or a bad domain
                 raise OptionError(f"{spec}: {' '.join(str(exc).split())}") from None
 

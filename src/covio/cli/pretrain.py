@@ -192,7 +192,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="append",
         metavar="SEQ",
         help="train on a dataset or recording instead of synthetic domains (repeatable; any "
-        "format of `covio data info` or a synth:DOMAIN[:seed=S][:frames=N] spec, resized to "
+        "format of `covio data info` or a synth:DOMAIN[:drive=D][:seed=S][:frames=N] spec, "
+        "resized to "
         "--height x --width)",
     )
     add_source_format_option(

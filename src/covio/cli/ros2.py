@@ -129,7 +129,8 @@ def _register_play(commands: argparse._SubParsersAction) -> None:
         "play",
         help="publish a covio source as the topics the node reads",
         description=(
-            "Publishes SOURCE (synth:DOMAIN[:seed=S][:frames=N], a KITTI folder, EuRoC, a bag, "
+            "Publishes SOURCE (synth:DOMAIN[:drive=D][:seed=S][:frames=N], a KITTI folder, EuRoC, "
+            "a bag, "
             "a plain folder) as sensor_msgs/Image + CameraInfo and geometry_msgs/TwistStamped "
             "(the IMU speed) at its recorded rate or --rate-hz, once the image topic has a "
             "subscriber."

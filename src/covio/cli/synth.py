@@ -28,9 +28,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "the IMU rate) and covio.yaml (domain config and seed, enough to reproduce it)."
         ),
     )
-    p.add_argument("--list", action="store_true", help="list the built-in domains and exit")
+    p.add_argument(
+        "--list", action="store_true", help="list the built-in domains and drive presets and exit"
+    )
     p.add_argument(
         "--domain", default="sunny_city", help="built-in domain name or a domain YAML file"
+    )
+    p.add_argument(
+        "--drive",
+        help="drive preset (covio.synth.drives; a built-in name of --list or a YAML file): how "
+        "the vehicle moves, replacing the domain's own drive (default: the domain's own)",
     )
     p.add_argument(
         "--frames", type=positive_int, default=100, help="number of frames (default 100)"
@@ -59,17 +66,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from covio.synth import list_domains, load_domain
+    from covio.synth import list_domains, list_drives, load_domain, load_drive
 
     if args.list:
+        print("domains (--domain, synth:DOMAIN):")
         for name in list_domains():
-            cfg = load_domain(name)
-            print(f"{name:14s} {cfg.description}")
+            print(f"  {name:14s} {load_domain(name).description}")
+        print("drives (--drive, synth:DOMAIN:drive=NAME):")
+        for name in list_drives():
+            print(f"  {name:14s} {load_drive(name).description}")
         return 0
     if args.out is None:
         raise OptionError("--out is required (or use --list)")
     try:
         load_domain(args.domain)
+        if args.drive is not None:
+            load_drive(args.drive)
     except ValueError as exc:  # covio.synth's error for an unknown name or a bad YAML file
         raise CovioError(str(exc)) from None
     from covio.synth import SyntheticSequence
@@ -85,10 +97,11 @@ def run(args: argparse.Namespace) -> int:
             args.width,
             args.seed,
             randomisation=randomisation if randomisation.enabled else None,
+            drive=args.drive,
         )
     seq_dir = write_synthetic(seq, args.out, args.sequence_id, progress=not args.no_progress)
     print(
-        f"wrote {len(seq)} frames of {seq.domain} ({args.width}x{args.height}, "
+        f"wrote {len(seq)} frames of {seq.name} ({args.width}x{args.height}, "
         f"seed {args.seed}, randomisation {args.randomisation}) to {seq_dir}"
     )
     return 0

@@ -13,7 +13,7 @@
 * :func:`transfer_matrix`: the paper's Table 1 (``covio transfer``) — :mod:`covio.runs.transfer`;
 * :func:`run_demo`: the demo experiment (``covio demo``) — :mod:`covio.runs.demo`.
 
-Sequence specs (``synth:DOMAIN[:seed=S][:frames=N]`` or a path) are opened by
+Sequence specs (``synth:DOMAIN[:drive=D][:seed=S][:frames=N]`` or a path) are opened by
 :func:`covio.specs.open_sequences`.
 """
 

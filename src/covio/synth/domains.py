@@ -58,6 +58,24 @@ class TrajectoryConfig(_Strict):
     straight_probability: float = Field(0.35, ge=0, le=1)
     pitch_wobble_deg: float = Field(0.3, ge=0, le=5)
     roll_wobble_deg: float = Field(0.2, ge=0, le=5)
+    # What the drive presets (covio.synth.drives) set; the defaults give the domains' own drives.
+    curvature_smoothing_m: float = Field(
+        12.0, gt=0, le=100, description="low-pass length of curvature changes (m)"
+    )
+    max_heading_deg: float = Field(
+        80.0, ge=10, le=180, description="the heading stays within ±this of the start's"
+    )
+    turn_radius_m: tuple[float, float] | None = Field(
+        None, description="turns of turn_angle_deg at this radius range instead of random curves"
+    )
+    turn_angle_deg: float = Field(90.0, gt=0, le=180)
+    turn_interval_m: tuple[float, float] = Field((30.0, 80.0), description="straight between turns")
+    max_lateral_accel_mps2: float | None = Field(
+        None, gt=0, description="slow down in curves to keep v² κ below this (m/s²)"
+    )
+    braking_pitch_deg_per_mps2: float = Field(
+        0.0, ge=0, le=2, description="the body pitches nose-down by this per m/s² of braking"
+    )
 
 
 class RoadConfig(_Strict):

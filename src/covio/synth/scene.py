@@ -10,6 +10,7 @@ terrain) is a function of ``(s, d)`` computed at render time.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -32,14 +33,34 @@ class Primitives:
     tint: list[np.ndarray] = field(default_factory=list)
     seed: list[int] = field(default_factory=list)
     params: list[np.ndarray] = field(default_factory=list)
+    # Where each primitive belongs: the arc length range (m) it was placed along (None: far
+    # away, e.g. hills) and its object (a building's walls, a tree's trunk and crown).
+    place_s: list[tuple[float, float] | None] = field(default_factory=list)
+    group: list[int] = field(default_factory=list)
 
     def add(
-        self, params: list[float] | np.ndarray, material: int, tint: np.ndarray, seed: int
+        self,
+        params: list[float] | np.ndarray,
+        material: int,
+        tint: np.ndarray,
+        seed: int,
+        *,
+        place_s: tuple[float, float] | None = None,
+        group: int = -1,
     ) -> None:
         self.params.append(np.asarray(params, dtype=np.float64))
         self.material.append(material)
         self.tint.append(tint)
         self.seed.append(seed)
+        self.place_s.append(place_s)
+        self.group.append(group)
+
+    def drop_groups(self, groups: set[int]) -> None:
+        """Remove every primitive of these objects."""
+        keep = [i for i, g in enumerate(self.group) if g not in groups]
+        for name in ("material", "tint", "seed", "params", "place_s", "group"):
+            values = getattr(self, name)
+            setattr(self, name, [values[i] for i in keep])
 
     def arrays(self, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if not self.params:
@@ -108,6 +129,57 @@ def _path_lookup(drive: Drive) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return s, xz, theta
 
 
+def _objects_on_other_road_parts(
+    walls: Primitives,
+    cylinders: Primitives,
+    spheres: Primitives,
+    lookup_s: np.ndarray,
+    lookup_xz: np.ndarray,
+    lookup_theta: np.ndarray,
+    centre_d: float,
+    half_road_m: float,
+) -> set[int]:
+    """The objects whose footprint reaches onto the road nearer than to the road beside which
+    they were placed: a footprint point ``q`` placed at arc length ``s`` is ``D`` from the road
+    centre there; it is on another part of the road if some centre point is nearer than
+    ``min(D, half_road + radius + 0.3 m)``. Where the road never comes back near itself (radius
+    of curvature above every setback, as in the domains' own drives), nothing is removed."""
+    centre = lookup_xz + centre_d * np.stack([np.cos(lookup_theta), -np.sin(lookup_theta)], -1)
+    tree = cKDTree(centre)
+    points: list[np.ndarray] = []
+    own_s: list[np.ndarray] = []
+    radius: list[np.ndarray] = []
+    group: list[np.ndarray] = []
+    for kind, footprint in ((walls, "wall"), (cylinders, "cylinder"), (spheres, "sphere")):
+        for params, place, g in zip(kind.params, kind.place_s, kind.group, strict=True):
+            if place is None:
+                continue
+            if footprint == "wall":  # a point every 0.5 m along the wall
+                a, b = params[0:2], params[2:4]
+                n = max(2, int(np.ceil(np.linalg.norm(b - a) / 0.5)) + 1)
+                u = np.linspace(0.0, 1.0, n)[:, None]
+                points.append(a + u * (b - a))
+                own_s.append(place[0] + u[:, 0] * (place[1] - place[0]))
+                radius.append(np.zeros(n))
+            else:
+                cylinder = footprint == "cylinder"
+                cx, cz = (params[0], params[1]) if cylinder else (params[0], params[2])
+                r = params[2] if cylinder else params[3]
+                points.append(np.array([[cx, cz]]))
+                own_s.append(np.array([place[0]]))
+                radius.append(np.array([r]))
+            group.append(np.full(points[-1].shape[0], g))
+    if not points:
+        return set()
+    q = np.concatenate(points)
+    s = np.concatenate(own_s)
+    own = np.stack([np.interp(s, lookup_s, centre[:, 0]), np.interp(s, lookup_s, centre[:, 1])], -1)
+    own_distance = np.linalg.norm(q - own, axis=-1)
+    nearest, _ = tree.query(q)
+    clearance = np.minimum(own_distance, half_road_m + np.concatenate(radius) + 0.3)
+    return {int(g) for g in np.concatenate(group)[nearest < clearance - 0.05]}
+
+
 def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) -> Scene:
     """Place every object of the domain along the drive."""
     lookup_s, lookup_xz, lookup_theta = _path_lookup(drive)
@@ -137,6 +209,7 @@ def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) ->
         return np.clip(gain * (1.0 + rng.normal(0.0, m.tint_jitter / 4, 3)), 0.4, 1.6)
 
     walls, cylinders, spheres = Primitives(), Primitives(), Primitives()
+    groups = itertools.count()
     lamps: list[np.ndarray] = []
     start = -BEHIND_M + 5.0
 
@@ -163,8 +236,16 @@ def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) ->
                 a2 = point(s, centre_d + side * (setback + b.depth_m))
                 e2 = point(s + seg, centre_d + side * (setback + b.depth_m))
                 u0 = rng.uniform(0, 50)
-                for p, q in ((a, e), (a, a2), (e, e2)):
-                    walls.add([p[0], p[1], q[0], q[1], top, u0], building_mats[k], t, seed)
+                building = next(groups)
+                for p, q, place in ((a, e, (s, s + seg)), (a, a2, (s, s)), (e, e2, (s + seg,) * 2)):
+                    walls.add(
+                        [p[0], p[1], q[0], q[1], top, u0],
+                        building_mats[k],
+                        t,
+                        seed,
+                        place_s=place,
+                        group=building,
+                    )
                 s += seg
 
     w = config.walls
@@ -188,6 +269,8 @@ def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) ->
                     mat_i,
                     tint(materials[mat_i]),
                     int(rng.integers(1 << 30)),
+                    place_s=(s, s + seg),
+                    group=next(groups),
                 )
                 s += seg
 
@@ -203,17 +286,22 @@ def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) ->
                 if setback - crown < half_road + 0.5:
                     trunk_h = max(trunk_h, 4.0)  # crowns over the road stay above the traffic
                 c = point(float(s), centre_d + side * setback)
+                tree, place = next(groups), (float(s), float(s))
                 cylinders.add(
                     [c[0], c[1], rng.uniform(*tr.trunk_radius_m), ground_y - trunk_h - 0.5 * crown],
                     bark,
                     tint(materials[bark]),
                     int(rng.integers(1 << 30)),
+                    place_s=place,
+                    group=tree,
                 )
                 spheres.add(
                     [c[0], ground_y - trunk_h - 0.8 * crown, c[1], crown],
                     foliage,
                     tint(materials[foliage]),
                     int(rng.integers(1 << 30)),
+                    place_s=place,
+                    group=tree,
                 )
 
     poles = config.poles
@@ -229,6 +317,8 @@ def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) ->
                     pole_mat,
                     tint(materials[pole_mat]),
                     int(rng.integers(1 << 30)),
+                    place_s=(s, s),
+                    group=next(groups),
                 )
                 if poles.lamp_intensity > 0:
                     lamp = point(s, centre_d + side * (offset - 1.2))
@@ -249,6 +339,8 @@ def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) ->
                     rock,
                     tint(materials[rock]),
                     int(rng.integers(1 << 30)),
+                    place_s=(float(s), float(s)),
+                    group=next(groups),
                 )
 
     hi = config.hills
@@ -265,6 +357,13 @@ def build_scene(config: DomainConfig, drive: Drive, rng: np.random.Generator) ->
                 int(rng.integers(1 << 30)),
             )
 
+    # Where the road comes back near itself (sharp turns, U-turns), objects placed beside one
+    # part of it can stand on another: those objects go.
+    on_road = _objects_on_other_road_parts(
+        walls, cylinders, spheres, lookup_s, lookup_xz, lookup_theta, centre_d, half_road
+    )
+    for kind in (walls, cylinders, spheres):
+        kind.drop_groups(on_road)
     wall_arr, wall_mat, wall_tint, wall_seed = walls.arrays(6)
     cyl_arr, cyl_mat, cyl_tint, cyl_seed = cylinders.arrays(4)
     sph_arr, sph_mat, sph_tint, sph_seed = spheres.arrays(4)

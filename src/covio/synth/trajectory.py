@@ -5,10 +5,14 @@ is the identity and the ground is the plane ``y = camera height``. The path lies
 plane, parametrised by arc length ``s`` with heading ``theta(s)`` (0 = +z, positive turns right,
 towards +x). The heading stays within ±80°, so the path never turns back on itself.
 
-Curvature is piecewise constant (straights and curves both ways) and low-pass filtered, which
-gives clothoid-like transitions. Speed follows random targets with smooth (raised-cosine)
-transitions and occasional full stops. Camera body motion adds small pitch and roll wobble.
-Velocities, accelerations and angular rates are analytic, so the IMU is exact before noise.
+Curvature is piecewise constant (straights and curves both ways, or straights and turns of a
+set angle and radius: the intersection and U-turn drives of :mod:`covio.synth.drives`) and
+low-pass filtered, which gives clothoid-like transitions. Speed follows random targets with
+smooth (raised-cosine) transitions and occasional full stops; with a lateral-acceleration limit
+the vehicle also slows down for curves (braking and accelerating at bounded rates). Camera body
+motion adds small pitch and roll wobble, and optionally a nose-down pitch while braking.
+Velocities, accelerations and angular rates are analytic (or, with the curve limit, sampled
+every 2 ms), so the IMU is exact before noise.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import lfilter
 
 from covio.data.imu import ImuStream
 from covio.synth.domains import DomainConfig, NoiseConfig, TrajectoryConfig
@@ -26,6 +31,7 @@ GRAVITY_MPS2 = 9.81
 PATH_STEP_M = 0.05
 TIME_STEP_S = 0.002
 MAX_HEADING_RAD = np.deg2rad(80.0)
+PITCH_RESPONSE_S = 0.3
 
 
 def rotation_x(a: np.ndarray | float) -> np.ndarray:
@@ -55,11 +61,35 @@ def rotation_z(a: np.ndarray | float) -> np.ndarray:
     )
 
 
+def _turn_profile(cfg: TrajectoryConfig, n: int, rng: np.random.Generator) -> np.ndarray:
+    """Curvature (1/m) of straights and turns of ``turn_angle_deg`` at a radius drawn from
+    ``turn_radius_m``; each turn goes either way unless that would leave ±``max_heading_deg``."""
+    assert cfg.turn_radius_m is not None
+    kappa = np.zeros(n)
+    angle = np.deg2rad(cfg.turn_angle_deg)
+    max_heading = np.deg2rad(cfg.max_heading_deg) + 1e-9
+    theta = 0.0
+    i = int(15.0 / PATH_STEP_M)  # straight first: the first pose has no yaw rate
+    while i < n:
+        radius = rng.uniform(*cfg.turn_radius_m)
+        sign = float(rng.choice([-1.0, 1.0]))
+        if abs(theta + sign * angle) > max_heading:
+            sign = -sign
+        m = max(1, round(angle * radius / PATH_STEP_M))
+        kappa[i : i + m] = sign * angle / (m * PATH_STEP_M)  # exactly `angle` per turn
+        theta += sign * angle
+        i += m + max(1, int(rng.uniform(*cfg.turn_interval_m) / PATH_STEP_M))
+    return kappa
+
+
 def _curvature_profile(
     cfg: TrajectoryConfig, length_m: float, rng: np.random.Generator
 ) -> np.ndarray:
-    """Curvature (1/m) on the path grid: straights and curves, steering back near ±25°."""
+    """Curvature (1/m) on the path grid: straights and curves, steering back near ±25° (or
+    straights and turns, :func:`_turn_profile`), low-pass filtered."""
     n = int(np.ceil(length_m / PATH_STEP_M)) + 1
+    if cfg.turn_radius_m is not None:
+        return _smooth_curvature(_turn_profile(cfg, n, rng), cfg.curvature_smoothing_m)
     kappa = np.zeros(n)
     theta = 0.0
     i = 0
@@ -78,8 +108,14 @@ def _curvature_profile(
         kappa[i : i + m] = target
         theta += target * m * PATH_STEP_M
         i += m
-    # First-order low pass (time constant 12 m): smooth curvature onsets, like clothoids.
-    alpha = PATH_STEP_M / 12.0
+    return _smooth_curvature(kappa, cfg.curvature_smoothing_m)
+
+
+def _smooth_curvature(kappa: np.ndarray, length_m: float) -> np.ndarray:
+    """First-order low pass over ``length_m`` (12 m for the domains' own drives): smooth
+    curvature onsets, like clothoids; the first metres are kept straight."""
+    n = kappa.size
+    alpha = PATH_STEP_M / length_m
     smooth = np.empty_like(kappa)
     acc = 0.0
     for j in range(n):
@@ -131,6 +167,44 @@ def _blend(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> tuple[np.nda
     return value, rate
 
 
+def _blend_second_derivative(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The second time derivative of :func:`_blend` at ``t`` (0 outside the waypoints)."""
+    k = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+    t0, t1 = times[k], times[k + 1]
+    inside = (t >= t0) & (t <= t1)
+    tau = np.clip((t - t0) / (t1 - t0), 0.0, 1.0)
+    second = (values[k + 1] - values[k]) * 0.5 * np.pi**2 * np.cos(np.pi * tau) / (t1 - t0) ** 2
+    return np.where(inside, second, 0.0)
+
+
+def _curve_limited_speed(
+    speed_targets: np.ndarray,
+    time_grid: np.ndarray,
+    path_kappa: np.ndarray,
+    max_lateral_accel_mps2: float,
+) -> np.ndarray:
+    """Speed on ``time_grid``: the planned speed, but never above what keeps the lateral
+    acceleration ``v² |κ|`` within the limit, with the slow-down begun early enough to brake at
+    2.5 m/s² and the speed regained at 1.5 m/s² at most (the usual velocity-profile passes)."""
+    ds = PATH_STEP_M
+    limit = np.sqrt(max_lateral_accel_mps2 / np.maximum(np.abs(path_kappa), 1e-6))
+    for i in range(1, limit.size):  # accelerate out of curves at <= 1.5 m/s²
+        limit[i] = min(limit[i], np.sqrt(limit[i - 1] ** 2 + 2 * 1.5 * ds))
+    for i in range(limit.size - 2, -1, -1):  # brake into them at <= 2.5 m/s²
+        limit[i] = min(limit[i], np.sqrt(limit[i + 1] ** 2 + 2 * 2.5 * ds))
+    speed = np.empty_like(time_grid)
+    s = 0.0
+    last = limit.size - 1
+    for j in range(time_grid.size):
+        x = s / ds  # the limit interpolated between the path grid's points
+        cell = min(int(x), last - 1)
+        u = min(x - cell, 1.0)
+        speed[j] = min(speed_targets[j], (1.0 - u) * limit[cell] + u * limit[cell + 1])
+        if j + 1 < time_grid.size:
+            s += speed[j] * (time_grid[j + 1] - time_grid[j])
+    return speed
+
+
 @dataclass
 class Drive:
     """A continuous-time drive; evaluate it at any time in ``[0, duration_s]``."""
@@ -150,11 +224,37 @@ class Drive:
     camera_height_m: float
     duration_s: float
     camera_pitch_rad: float = 0.0  # static pitch (positive: looking up), added to the wobble
+    # Sampled speed and acceleration on time_grid_s (curve-limited drives); None: the waypoints'
+    # analytic blend.
+    speed_grid_mps: np.ndarray | None = None
+    accel_grid_mps2: np.ndarray | None = None
+    braking_pitch_rad_per_mps2: float = 0.0  # pitch = this × longitudinal acceleration
+
+    def _pitch_accel(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The acceleration the body pitches with, and its rate. With a sampled speed the
+        acceleration jumps where a curve's limit starts to act; the suspension answers over
+        ``PITCH_RESPONSE_S`` (a first-order low pass), not at once."""
+        if self.accel_grid_mps2 is None:
+            a = self.speed(t)[1]
+            return a, _blend_second_derivative(self.speed_times_s, self.speed_values_mps, t)
+        alpha = TIME_STEP_S / PITCH_RESPONSE_S
+        smooth = lfilter([alpha], [1.0, alpha - 1.0], self.accel_grid_mps2)
+        # The slope of the linear interpolation in t's cell: the exact derivative of the pitch.
+        grid = self.time_grid_s
+        cell = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
+        rate = (smooth[cell + 1] - smooth[cell]) / (grid[cell + 1] - grid[cell])
+        return np.interp(t, grid, smooth), rate
 
     # --- continuous quantities -------------------------------------------------------------
     def speed(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Speed (m/s) and longitudinal acceleration (m/s²) at times ``t``."""
-        return _blend(self.speed_times_s, self.speed_values_mps, np.asarray(t, dtype=np.float64))
+        t = np.asarray(t, dtype=np.float64)
+        if self.speed_grid_mps is not None and self.accel_grid_mps2 is not None:
+            return (
+                np.interp(t, self.time_grid_s, self.speed_grid_mps),
+                np.interp(t, self.time_grid_s, self.accel_grid_mps2),
+            )
+        return _blend(self.speed_times_s, self.speed_values_mps, t)
 
     def distance(self, t: np.ndarray) -> np.ndarray:
         """Arc length driven (m) at times ``t``."""
@@ -164,12 +264,12 @@ class Drive:
         wp, wr = 2 * np.pi * self.pitch_freq_hz, 2 * np.pi * self.roll_freq_hz
         pitch = self.camera_pitch_rad + self.pitch_amplitude_rad * np.sin(wp * t)
         roll = self.roll_amplitude_rad * np.sin(wr * t)
-        return (
-            pitch,
-            roll,
-            self.pitch_amplitude_rad * wp * np.cos(wp * t),
-            (self.roll_amplitude_rad * wr * np.cos(wr * t)),
-        )
+        pitch_rate = self.pitch_amplitude_rad * wp * np.cos(wp * t)
+        if self.braking_pitch_rad_per_mps2:  # nose down while braking, up while accelerating
+            accel, accel_rate = self._pitch_accel(np.asarray(t, dtype=np.float64))
+            pitch = pitch + self.braking_pitch_rad_per_mps2 * accel
+            pitch_rate = pitch_rate + self.braking_pitch_rad_per_mps2 * accel_rate
+        return (pitch, roll, pitch_rate, (self.roll_amplitude_rad * wr * np.cos(wr * t)))
 
     def poses(self, t: np.ndarray) -> np.ndarray:
         """``(N, 4, 4)`` camera poses ``T_world_cam`` at times ``t``."""
@@ -237,14 +337,24 @@ def make_drive(config: DomainConfig, duration_s: float, rng: np.random.Generator
     time_grid = np.arange(0.0, duration_s + 1.0 + TIME_STEP_S, TIME_STEP_S)
     v, _ = _blend(speed_times, speed_values, time_grid)
     distance = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(time_grid))])
-    # The path extends well beyond the last position so the scene ahead is always populated.
+    # The path extends well beyond the last position so the scene ahead is always populated
+    # (slowing for curves only shortens the drive).
     length = float(distance[-1]) + 250.0
     kappa = _curvature_profile(cfg, length, rng)
     s = np.arange(kappa.size) * PATH_STEP_M
     theta = np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * PATH_STEP_M)])
-    if np.any(np.abs(theta) > MAX_HEADING_RAD):
-        theta = np.clip(theta, -MAX_HEADING_RAD, MAX_HEADING_RAD)
+    max_heading = np.deg2rad(cfg.max_heading_deg)  # MAX_HEADING_RAD for the domains' drives
+    tolerance = 0.0 if cfg.turn_radius_m is None else 1e-6  # turns end on the limit exactly
+    if np.any(np.abs(theta) > max_heading + tolerance):
+        theta = np.clip(theta, -max_heading, max_heading)
         kappa = np.gradient(theta, PATH_STEP_M)
+    speed_grid = accel_grid = None
+    if cfg.max_lateral_accel_mps2 is not None:
+        speed_grid = _curve_limited_speed(v, time_grid, kappa, cfg.max_lateral_accel_mps2)
+        accel_grid = np.gradient(speed_grid, time_grid)
+        distance = np.concatenate(
+            [[0.0], np.cumsum(0.5 * (speed_grid[1:] + speed_grid[:-1]) * np.diff(time_grid))]
+        )
     dx, dz = np.sin(theta), np.cos(theta)
     x = np.concatenate([[0.0], np.cumsum(0.5 * (dx[1:] + dx[:-1]) * PATH_STEP_M)])
     z = np.concatenate([[0.0], np.cumsum(0.5 * (dz[1:] + dz[:-1]) * PATH_STEP_M)])
@@ -264,4 +374,7 @@ def make_drive(config: DomainConfig, duration_s: float, rng: np.random.Generator
         camera_height_m=config.camera.height_m,
         duration_s=float(duration_s),
         camera_pitch_rad=float(np.deg2rad(config.camera.pitch_deg)),
+        speed_grid_mps=speed_grid,
+        accel_grid_mps2=accel_grid,
+        braking_pitch_rad_per_mps2=float(np.deg2rad(cfg.braking_pitch_deg_per_mps2)),
     )

@@ -10,6 +10,7 @@ import numpy as np
 from covio.data.frame import Frame, FrameList, Sequence
 from covio.data.imu import ImuStream, split_imu_by_frames
 from covio.synth.domains import DomainConfig, load_domain
+from covio.synth.drives import DrivePreset, apply_drive, load_drive
 from covio.synth.randomise import (
     DomainRandomisation,
     randomise_camera,
@@ -46,6 +47,9 @@ class SyntheticSequence(Sequence):
             ``seed`` (``self.config`` is the drawn domain), its ``layout`` scales every lateral
             distance of the scene by a factor drawn from ``seed``; its ``image`` randomises
             each rendered frame (generator ``[seed, 5, index]``). ``None``: none of them.
+        drive: a drive preset (:mod:`covio.synth.drives`: a built-in name, a YAML path or a
+            :class:`DrivePreset`) that replaces the domain's own drive settings; ``None``: the
+            domain's own. The name then reads ``<domain>-<drive>-seed<seed>``.
 
     Frames carry the image, intrinsics, IMU samples since the previous frame (speed,
     angular velocity, specific force; noisy as configured), the ground-truth pose and depth.
@@ -61,12 +65,17 @@ class SyntheticSequence(Sequence):
         *,
         cache_size: int = 16,
         randomisation: DomainRandomisation | None = None,
+        drive: str | Path | DrivePreset | None = None,
     ) -> None:
         if frames < 1:
             raise ValueError(f"frames must be >= 1, got {frames}")
         if height < 8 or width < 8:
             raise ValueError(f"image size must be at least 8x8, got {width}x{height}")
         self.config = domain if isinstance(domain, DomainConfig) else load_domain(domain)
+        self.drive_preset = None
+        if drive is not None:
+            self.drive_preset = drive if isinstance(drive, DrivePreset) else load_drive(drive)
+            self.config = apply_drive(self.config, self.drive_preset)
         self.randomisation = randomisation
         if randomisation is not None and randomisation.camera is not None:
             self.config = randomise_camera(self.config, randomisation.camera, int(seed))
@@ -87,7 +96,8 @@ class SyntheticSequence(Sequence):
         self.intrinsics = synthetic_intrinsics(self.height, self.width, self.config.camera.hfov_deg)
         self._cache: OrderedDict[int, Frame] = OrderedDict()
         self._cache_size = cache_size
-        super().__init__(f"{self.config.name}-seed{self.seed}", self.config.name)
+        drive_name = "" if self.drive_preset is None else f"-{self.drive_preset.name}"
+        super().__init__(f"{self.config.name}{drive_name}-seed{self.seed}", self.config.name)
 
     @property
     def timestamps_s(self) -> np.ndarray:
@@ -144,6 +154,8 @@ class SyntheticSequence(Sequence):
             "width": self.width,
             "config": self.config.model_dump(mode="json"),
         }
+        if self.drive_preset is not None:
+            data["drive"] = self.drive_preset.name  # its settings are in config.trajectory
         if self.randomisation is not None and self.randomisation.enabled:
             data["randomisation"] = self.randomisation.to_dict()
         return data

@@ -144,7 +144,7 @@ def shift_seed(spec: str, seed: int) -> str:
     from covio.specs import parse_synthetic_spec
 
     parsed = parse_synthetic_spec(spec)
-    return f"synth:{parsed.domain}:seed={parsed.seed + 100 * seed}:frames={parsed.frames}"
+    return dataclasses.replace(parsed, seed=parsed.seed + 100 * seed).spec()
 
 
 def online_config(variant: Variant, shared: Mapping[str, Any], source: str) -> OnlineConfig:
@@ -215,8 +215,7 @@ def _with_frames(sequence: str, frames: int) -> str:
         return sequence
     from covio.specs import parse_synthetic_spec
 
-    parsed = parse_synthetic_spec(sequence)
-    return f"synth:{parsed.domain}:seed={parsed.seed}:frames={frames}"
+    return dataclasses.replace(parse_synthetic_spec(sequence), frames=frames).spec()
 
 
 def _apply_overrides(data: dict[str, Any], overrides: Mapping[str, Any], source: str) -> None:
