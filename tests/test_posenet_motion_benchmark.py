@@ -57,3 +57,48 @@ def test_oracle_posenet_measures_true_motion_and_rotation(scale: float) -> None:
     np.testing.assert_allclose(rotation["mean_abs_error"], 0.0, atol=1e-4)
     # The synthetic drive turns: the yaw about the camera's y axis is what moves.
     assert abs(rotation["true_mean"][1]) > abs(rotation["true_mean"][0])
+
+
+@pytest.mark.parametrize("scale", [1.0, 1.5])
+def test_oracle_reads_every_bin_at_its_scale_on_a_turning_drive(scale: float) -> None:
+    from covio.synth import SyntheticSequence
+
+    sequence = SyntheticSequence("forest_road", 60, 16, 48, seed=5, drive="intersection")
+    frames = [sequence[i] for i in range(len(sequence))]
+    module = _module()
+    readings = module.consecutive_readings(OraclePoseNet(frames, scale), frames)
+    bins = module.motion_bins(readings)
+    assert bins["pairs"] == 59
+    filled = [b for g in ("speed_bins", "yaw_bins") for b in bins[g].values() if b["pairs"]]
+    assert len(filled) >= 3
+    speed_slopes = [b["slope"] for b in bins["speed_bins"].values() if b["pairs"]]
+    np.testing.assert_allclose(speed_slopes, scale, rtol=1e-4)
+    # The oracle's rotation is the truth at every scale: the yaw bins' slopes are 1.
+    yaw_slopes = [b["slope"] for b in bins["yaw_bins"].values() if b["pairs"]]
+    assert yaw_slopes and np.allclose(yaw_slopes, 1.0, rtol=1e-4)
+    assert module.reads_motion(bins) is (scale == 1.0)
+
+
+def test_bins_by_hand_and_a_network_that_reads_one_speed_fails_the_rule() -> None:
+    module = _module()
+    true_m = np.array([0.1, 0.2, 0.5, 0.6, 2.0, 0.005])
+    readings = {
+        "true_m": true_m,
+        "pred_m": np.full(6, 0.5),  # always half a metre, whatever the motion
+        "true_yaw": np.array([0.5, -0.5, 2.0, 0.0, 0.0, 0.0]),
+        "pred_yaw": np.array([0.25, -0.25, 1.0, 0.0, 0.0, 0.0]),
+    }
+    bins = module.motion_bins(readings)
+    slow = bins["speed_bins"]["0.01-0.3 m"]
+    assert slow["pairs"] == 2
+    assert slow["slope"] == pytest.approx((0.5 * 0.1 + 0.5 * 0.2) / (0.1**2 + 0.2**2))
+    assert bins["speed_bins"]["0.3-0.8 m"]["slope"] == pytest.approx(0.55 / 0.61)
+    assert bins["yaw_bins"]["0.3-1.0 deg"]["slope"] == pytest.approx(0.5)
+    assert bins["yaw_bins"]["1.0-2.5 deg"]["pairs"] == 1
+    assert bins["standing"] == {"pairs": 1, "predicted_mean_m": 0.5}
+    # Too few pairs per bin to judge: no verdict of "reads motion"; with enough, it fails.
+    assert module.reads_motion(bins) is False
+    many = {k: np.tile(v, 10) for k, v in readings.items()}
+    assert module.reads_motion(module.motion_bins(many)) is False
+    exact = dict(many, pred_m=many["true_m"], pred_yaw=many["true_yaw"])
+    assert module.reads_motion(module.motion_bins(exact)) is True
