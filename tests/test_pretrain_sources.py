@@ -76,3 +76,34 @@ def test_pretrain_source_takes_a_synthetic_spec_and_skips_bad_frames(tmp_path, c
     both = ["--source", "synth:sunny_city:frames=6", "--source", str(tmp_path / "data")]
     assert main([*argv, "--out", str(tmp_path / "c"), *both, "--skip-bad-frames"]) == 0
     assert sorted((tmp_path / "c" / "checkpoints").iterdir())
+
+
+def test_drives_cycle_over_the_seeds_of_every_domain() -> None:
+    from covio.pretrain import PretrainConfig
+    from covio.pretrain.data import synthetic_sequences
+
+    config = PretrainConfig(
+        domains=("sunny_city", "desert_road"),
+        seeds=(3, 4, 5),
+        frames=4,
+        height=16,
+        width=48,
+        drives=("highway", "stop_and_go"),
+    )
+    names = [s.name for s in synthetic_sequences(config)]
+    assert names == [
+        "sunny_city-highway-seed3",
+        "sunny_city-stop_and_go-seed4",
+        "sunny_city-highway-seed5",
+        "desert_road-highway-seed3",
+        "desert_road-stop_and_go-seed4",
+        "desert_road-highway-seed5",
+    ]
+    assert PretrainConfig.from_dict(config.to_dict()) == config
+    assert [s.name for s in synthetic_sequences(PretrainConfig(frames=4))] == ["sunny_city-seed0"]
+    with pytest.raises(ValueError, match="unknown drive 'rally'"):
+        PretrainConfig(drives=("rally",))
+    parser = argparse.ArgumentParser()
+    pretrain_cli.register(parser.add_subparsers())
+    args = parser.parse_args(["pretrain", "--out", "x", "--drives", "city", "u_turn"])
+    assert args.drives == ["city", "u_turn"]

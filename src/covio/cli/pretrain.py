@@ -48,6 +48,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=d.seeds,
         help=f"one synthetic sequence per domain and seed (default {' '.join(map(str, d.seeds))})",
     )
+    parser.add_argument(
+        "--drives",
+        nargs="+",
+        default=list(d.drives),
+        metavar="DRIVE",
+        help="drive presets of the synthetic sequences (covio synth --list): the i-th seed of "
+        "every domain is driven as the (i mod count)-th drive (default: each domain's own)",
+    )
     parser.add_argument("--height", type=int, default=d.height)
     parser.add_argument("--width", type=int, default=d.width)
     parser.add_argument(
@@ -240,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
             strides=tuple(args.strides),
             pose_warmup_steps=args.pose_warmup_steps,
             still_pairs=args.still_pairs,
+            drives=tuple(args.drives),
         )
         config.model_config()
     if args.resume and (args.out / "config.json").exists():

@@ -91,6 +91,11 @@ class PretrainConfig:
             keyframe rule leaves no standing vehicle in the joint training: the 192×64 model
             that shipped before, whose still pairs were only in its warm-up, reads 0.6–0.9 m
             for a frame paired with itself (``benchmarks/posenet_motion.py``).
+        drives: drive presets (:mod:`covio.synth.drives`) of the synthetic sequences: the
+            ``i``-th seed of every domain is driven as ``drives[i % len(drives)]``, so that every
+            domain is driven at every speed and through every kind of turn when there are at
+            least as many seeds as drives (a domain's look then tells nothing about its motion).
+            ``()``: each domain's own drive (default).
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -125,9 +130,15 @@ class PretrainConfig:
     strides: tuple[int, ...] = (1,)
     pose_warmup_steps: int = 500
     still_pairs: bool = False
+    drives: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
+        if self.drives:
+            from covio.synth import load_drive
+
+            for drive in self.drives:
+                load_drive(drive)  # an unknown name fails here, not mid-run
         if self.randomisation is not None:
             from covio.synth.randomise import preset
 
@@ -158,7 +169,7 @@ class PretrainConfig:
             if key in loss_data:
                 data.setdefault(key, loss_data.pop(key))
         loss = LossConfig.from_dict(loss_data)
-        for key in ("domains", "seeds", "scales", "strides"):
+        for key in ("domains", "seeds", "scales", "strides", "drives"):
             if key in data:
                 data[key] = tuple(data[key])
         return cls(**data, loss=loss)

@@ -163,7 +163,8 @@ def synthetic_sequences(config: PretrainConfig) -> list[FrameSequence]:
             width=config.width,
             seed=s,
             randomisation=randomisation,
+            drive=config.drives[i % len(config.drives)] if config.drives else None,
         )
         for d in config.domains
-        for s in config.seeds
+        for i, s in enumerate(config.seeds)
     ]
