@@ -11,6 +11,10 @@ adapting ones also with ``gyro="loss"`` (the gyro rotation term in the adaptatio
   the ground-truth poses, the gyro with the ADIS16448's noise: ``--gyro-from-poses``);
 * synthetic drives of a domain the shipped model was not trained on (``forest_road``, seeds
   with sharp turns), with the synthetic IMU (its own gyro noise);
+* the stress drives of the three domains it was not trained on (``night_city``,
+  ``forest_road``, ``snowy_road``, seed 78) driven as the ``stop_and_go`` and ``intersection``
+  presets (:mod:`covio.synth.drives`; ``--stress-frames``, default 300: about 45 m of creeping),
+  named ``DOMAIN:DRIVE``;
 
 and writes t_err % / r_err °/100 m over 10–50 m segments per drive and mode, with the
 provenance record (model hash, commit, machine, date), to
@@ -54,7 +58,12 @@ MODES: dict[str, dict[str, Any]] = {
 GYRO_LOSS_WEIGHT = 1.0  # μ per radian: covio's default (covio.cli.options), not tuned here
 
 
-def _drives(height: int, width: int, frames: int) -> dict[str, Any]:
+STRESS_DOMAINS = ("night_city", "forest_road", "snowy_road")
+STRESS_DRIVES = ("stop_and_go", "intersection")
+STRESS_SEED = 78
+
+
+def _drives(height: int, width: int, frames: int, stress_frames: int) -> dict[str, Any]:
     from covio.data.frame import FrameList
     from covio.data.kitti import KittiSequence
     from covio.data.resize import resize_frame
@@ -79,13 +88,37 @@ def _drives(height: int, width: int, frames: int) -> dict[str, Any]:
         synth = SyntheticSequence("forest_road", frames, height, width, seed)
         name = f"forest_road_s{seed}"
         drives[name] = FrameList([synth[i] for i in range(len(synth))], name)
+    for domain in STRESS_DOMAINS:
+        for preset in STRESS_DRIVES:
+            name = f"{domain}:{preset}"
+            drives[name] = _Lazy(domain, preset, stress_frames, height, width)
     return drives
+
+
+class _Lazy:
+    """A stress drive, rendered only when a run reads it (``--drives`` may leave it out)."""
+
+    def __init__(self, domain: str, drive: str, frames: int, height: int, width: int) -> None:
+        from covio.synth import SyntheticSequence
+
+        self.sequence = SyntheticSequence(
+            domain, frames, height, width, STRESS_SEED, drive=drive, cache_size=0
+        )
+        self.frames: Any = None
+
+    def materialise(self) -> Any:
+        if self.frames is None:
+            self.frames = self.sequence.materialize()
+        return self.frames
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--checkpoint", default="shipped")
     parser.add_argument("--frames", type=int, default=80, help="frames per synthetic drive")
+    parser.add_argument(
+        "--stress-frames", type=int, default=300, help="frames per stress drive (default 300)"
+    )
     parser.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
     parser.add_argument("--drives", nargs="+", default=None, help="only these drives (names)")
     parser.add_argument("--out", type=Path, default=RESULTS)
@@ -100,7 +133,7 @@ def main() -> int:
 
     torch.manual_seed(0)
     source = load_checkpoint(args.checkpoint)
-    drives = _drives(source.config.height, source.config.width, args.frames)
+    drives = _drives(source.config.height, source.config.width, args.frames, args.stress_frames)
     if args.drives:
         drives = {name: frames for name, frames in drives.items() if name in args.drives}
     # An earlier run's drives and modes stay in the file (rows are written per drive).
@@ -109,6 +142,8 @@ def main() -> int:
         results = dict(json.loads(args.out.read_text())["results"])
     stamp = provenance(args.checkpoint)
     for drive, frames in drives.items():
+        if isinstance(frames, _Lazy):
+            frames = frames.materialise()
         results[drive] = {k: v for k, v in results.get(drive, {}).items() if k != "provenance"}
         for mode in args.modes:
             settings = dict(MODES[mode])

@@ -124,6 +124,42 @@ class TripletBatch:
             },
         )
 
+    def resized(self, height: int, width: int) -> TripletBatch:
+        """The batch at ``height × width``: images (and ``augmented``) resampled with
+        antialiased bilinear interpolation (``align_corners=False``), intrinsics scaled for
+        pixel centres (:func:`covio.data.resize.scale_intrinsics`), ``mask`` by nearest
+        neighbour; ``depth_m`` is dropped (evaluation only), the rest kept."""
+        if (height, width) == (self.height, self.width):
+            return self
+        import torch.nn.functional as F
+
+        def images(x: Tensor) -> Tensor:
+            b = x.shape[0]
+            flat = x.reshape(b * 3, 3, self.height, self.width)
+            out = F.interpolate(
+                flat, size=(height, width), mode="bilinear", align_corners=False, antialias=True
+            )
+            return out.reshape(b, 3, 3, height, width).clamp_(0.0, 1.0)
+
+        sx, sy = width / self.width, height / self.height
+        K = self.intrinsics.clone()
+        K[:, 0, 0] *= sx
+        K[:, 0, 1] *= sx
+        K[:, 1, 1] *= sy
+        K[:, 0, 2] = (K[:, 0, 2] + 0.5) * sx - 0.5
+        K[:, 1, 2] = (K[:, 1, 2] + 0.5) * sy - 0.5
+        mask = None
+        if self.mask is not None:
+            mask = F.interpolate(self.mask.float(), size=(height, width), mode="nearest") > 0.5
+        return dataclasses.replace(
+            self,
+            images=images(self.images),
+            intrinsics=K,
+            augmented=None if self.augmented is None else images(self.augmented),
+            mask=mask,
+            depth_m=None,
+        )
+
     def rows(self, rows: slice) -> TripletBatch:
         """The samples ``rows`` (a slice along ``B``) of every tensor."""
         return dataclasses.replace(

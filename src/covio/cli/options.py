@@ -697,6 +697,14 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         help="samples per forward/backward pass, gradients accumulated (default auto: 1 on the "
         "CPU from 640x192 pixels up, the least memory; else all: the whole batch, faster)",
     )
+    g.add_argument(
+        "--train-height",
+        type=int,
+        metavar="H",
+        help="train at this height (with --train-width; multiples of 32, >= 64): the update "
+        "batch resized, poses still read at the network resolution (default: the network's)",
+    )
+    g.add_argument("--train-width", type=int, metavar="W", help="see --train-height")
     g.add_argument("--seed", type=int, default=d.seed)
     add_lengths_option(g, default_help="100 200 ... 800")
 
@@ -734,6 +742,8 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             micro_batch_size=args.micro_batch_size,
             seed=args.seed,
             loss=LossConfig(rotation_weight=args.gyro_loss_weight if "loss" in args.gyro else 0.0),
+            train_height=args.train_height,
+            train_width=args.train_width,
         )
 
 

@@ -77,6 +77,14 @@ class OnlineConfig:
             distance, and only the direction of its translation from PoseNet (any mode),
             ``"loss+rotation"`` both. ``"imu"`` and every gyro use need a gyro in the frames'
             IMU.
+        train_height, train_width: beyond the paper: the update batch (current triplet and
+            replay samples, their intrinsics scaled alike) is resized to this resolution before
+            the update cycles (multiples of 32, at least 64; both or neither). The networks
+            are fully convolutional, so a learner that cannot keep up at the network resolution
+            can train at a lower one (192×64 has 0.4× the pixels of 320×96) while poses are
+            still read at the network resolution: the output pose is then PoseNet's on the
+            full-resolution pair after the update. The buffer's features stay those of the
+            full-resolution centre image. ``None`` (default): the network resolution.
     """
 
     adapt: bool = True
@@ -97,6 +105,8 @@ class OnlineConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     baseline: Baseline | None = None
     gyro: GyroUse = "off"
+    train_height: int | None = None
+    train_width: int | None = None
 
     def __post_init__(self) -> None:
         if self.baseline is not None and self.baseline not in BASELINES:
@@ -120,6 +130,12 @@ class OnlineConfig:
                     f"loss.rotation_weight={self.loss.rotation_weight} is the gyro rotation "
                     f"term's weight: it needs gyro='loss' or 'loss+rotation' (got {self.gyro!r})"
                 )
+        if (self.train_height is None) != (self.train_width is None):
+            raise ValueError("train_height and train_width: give both or neither")
+        for name in ("train_height", "train_width"):
+            value = getattr(self, name)
+            if value is not None and (value % 32 or value < 64):
+                raise ValueError(f"{name} must be a multiple of 32 and at least 64, got {value}")
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
         if self.update_cycles < 0:

@@ -289,6 +289,12 @@ class Learner:
             else None
         )
         batch = compose_batch(current, replay)
+        resized = cfg.train_height is not None and cfg.train_width is not None
+        if resized:
+            assert cfg.train_height is not None and cfg.train_width is not None
+            batch = batch.resized(cfg.train_height, cfg.train_width)
+            with torch.no_grad(), self._autocast():
+                current_depth_features = self.nets.depth_encoder(batch.images[:1, 1])
         seconds["buffer"] = time.perf_counter() - t0
         # One tie-noise draw per frame, shared by both paths.
         noise_state = self.generator.get_state()
@@ -309,6 +315,8 @@ class Learner:
             pose = cycles.optimised(
                 batch, current_depth_features, noise_state, result, seconds, pair
             )
+        if resized:  # poses are read at the network resolution, after the update
+            pose = self._predict_pose(*pair)
         self.updates += cycles.updates
         self.nonfinite_updates += result.nonfinite_updates
         return pose
