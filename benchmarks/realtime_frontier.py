@@ -1,0 +1,292 @@
+"""The real-time frontier: asynchronous CoVIO at 10 Hz across the settings that trade the
+learner's cost for learning, against synchronous CoVIO (the paper's settings, no time limit).
+
+Drives (10 Hz, the network resolution of the model, default the shipped one's 320×96): the two
+shared KITTI excerpts (06 and 01, 51 frames each, speed from the ground-truth poses; skipped
+where ``../shared`` is absent) and two synthetic stress drives of domains the shipped model
+never saw (``forest_road`` as the ``intersection`` preset, ``snowy_road`` as ``highway``; seed
+78, 100 frames). Per drive: only-source (the predictor alone), synchronous CoVIO (``c = 5``,
+``b = 3``, every kept frame adapted) and, per setting, one asynchronous run: the predictor and
+the learner (its own process, one torch thread each) on this machine's two cores, frames
+replayed at 10 Hz. Written per run: t_err % / r_err °/100 m over 10–50 m segments, the adapted
+fraction (adapted triplets / triplets), the learner's seconds per adapted step, the learner's
+cost per frame (seconds of learner work per replayed frame: steps × seconds per step / frames)
+and the predictor's pose latency p50 / p95.
+
+The settings (``SETTINGS``): the update cycles ``c``, the batch ``b`` (current + ``b − 1``
+replay samples) and the learner's training resolution (``--train-height/--train-width``: the
+update batch resized, poses still read at the network resolution); bfloat16 rows are added
+where the CPU has AMX-BF16 units (elsewhere bf16 is emulated and several times slower).
+
+**The rule, fixed before the sweep** (issue "Real time on a robot's CPU"): the default of
+``covio run --async`` is the setting that, among those adapting at least half the triplets on
+every drive, has the lowest mean t_err over the drives; a setting within 0.5 points of that
+mean goes before it if its learner is cheaper per frame. If none adapts half the triplets on
+every drive, the one with the highest smallest adapted fraction among those whose mean t_err is
+below only-source's.
+
+    OMP_NUM_THREADS=2 .venv/bin/python benchmarks/realtime_frontier.py \\
+        [--checkpoint CKPT] [--out benchmarks/results/realtime_frontier.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from covio.data.frame import Frame
+from covio.evaluation.errors import EvaluationError
+from covio.evaluation.kitti import kitti_errors
+from covio.evaluation.trajectory import Trajectory
+from covio.io import atomic_write_text
+from covio.models.bundle import Networks
+from covio.online import Learner, OnlineConfig
+from covio.provenance import cpu_description, provenance
+from covio.realtime import LearnerSettings, RealtimeConfig, RealtimeOdometry
+from covio.realtime.playback import play
+
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parents[1] / "shared" / "data"
+LENGTHS_M = (10.0, 20.0, 30.0, 40.0, 50.0)
+RATE_HZ = 10.0
+STRESS = (("forest_road", "intersection"), ("snowy_road", "highway"))
+STRESS_FRAMES, STRESS_SEED = 100, 78
+PAPER = {"update_cycles": 5, "batch_size": 3}
+SETTINGS: dict[str, dict[str, Any]] = {
+    "paper c5 b3": dict(PAPER),
+    "c2 b3": {"update_cycles": 2, "batch_size": 3},
+    "c1 b3": {"update_cycles": 1, "batch_size": 3},
+    "c1 b2": {"update_cycles": 1, "batch_size": 2},
+    "c1 b1": {"update_cycles": 1, "batch_size": 1},
+    "c5 b3 @192x64": {**PAPER, "train_height": 64, "train_width": 192},
+    "c2 b3 @192x64": {"update_cycles": 2, "batch_size": 3, "train_height": 64, "train_width": 192},
+    "c1 b3 @192x64": {"update_cycles": 1, "batch_size": 3, "train_height": 64, "train_width": 192},
+    "c1 b2 @192x64": {"update_cycles": 1, "batch_size": 2, "train_height": 64, "train_width": 192},
+}
+
+
+def _errors(frames: list[Frame], poses: np.ndarray) -> dict[str, float | None]:
+    gt = np.stack([np.asarray(f.pose, dtype=np.float64) for f in frames])
+    stamps = np.array([f.timestamp_s for f in frames])
+    try:
+        summary = kitti_errors(
+            Trajectory(gt, stamps), Trajectory(gt[0] @ poses, stamps), LENGTHS_M
+        ).overall
+    except EvaluationError:
+        return {"t_err_percent": None, "r_err_deg_per_100m": None}
+    d = summary.to_dict()
+    return {k: round(float(d[k]), 3) for k in ("t_err_percent", "r_err_deg_per_100m")}
+
+
+def _latency(seconds: list[float]) -> dict[str, float]:
+    ms = 1e3 * np.asarray(seconds)
+    return {
+        "latency_p50_ms": round(float(np.percentile(ms, 50)), 1),
+        "latency_p95_ms": round(float(np.percentile(ms, 95)), 1),
+    }
+
+
+def _copy(nets: Networks) -> Networks:
+    copy = Networks(nets.config)
+    copy.load_state_dict(nets.state_dict())
+    return copy.eval()
+
+
+def drives(height: int, width: int) -> dict[str, list[Frame]]:
+    from covio.data.sources import open_source
+    from covio.synth import SyntheticSequence
+
+    found: dict[str, list[Frame]] = {}
+    for name, folder in (
+        ("kitti_06_excerpt", "kitti_odometry_excerpt"),
+        ("kitti_01_excerpt", "kitti_odometry_excerpt_01"),
+    ):
+        if not (SHARED / folder).is_dir():
+            print(f"skipped {name}: {SHARED / folder} is not there", flush=True)
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # speed from the ground-truth poses: said above
+            opened = open_source(
+                SHARED / folder,
+                height=height,
+                width=width,
+                nominal_rate_hz=RATE_HZ,
+                speed_from_poses=True,
+            )
+        (sequence,) = opened if isinstance(opened, list) else [opened]
+        found[name] = [sequence[i] for i in range(len(sequence))]
+    for domain, drive in STRESS:
+        synth = SyntheticSequence(domain, STRESS_FRAMES, height, width, STRESS_SEED, drive=drive)
+        found[f"{domain}:{drive}"] = [synth[i] for i in range(len(synth))]
+    return found
+
+
+def asynchronous(nets: Networks, frames: list[Frame], online: OnlineConfig, name: str) -> dict:
+    settings = LearnerSettings(online=online, publish_every=1, num_threads=1, sequence_name=name)
+    odometry = RealtimeOdometry(_copy(nets), RealtimeConfig(learner=settings)).start()
+    try:
+        result = play(odometry, frames, rate_hz=RATE_HZ)
+    finally:
+        odometry.stop()
+    metrics = result.metrics()
+    steps = [r.seconds for r in odometry.learner_reports if r.adapted]
+    per_step = float(np.mean(steps)) if steps else None
+    return {
+        **_errors(frames, result.poses),
+        **_latency([e.latency_s for e in result.estimates[1:]]),
+        "adapted_fraction": round(float(metrics["learner_adapted_fraction"] or 0), 3),
+        "adapted_steps": metrics["learner_adapted_steps"],
+        "triplets": metrics["learner_triplets"],
+        "learner_seconds_per_step": None if per_step is None else round(per_step, 3),
+        "learner_seconds_per_frame": round(sum(steps) / len(frames), 3),
+    }
+
+
+def synchronous(nets: Networks, frames: list[Frame], name: str) -> dict:
+    learner = Learner(_copy(nets), OnlineConfig(**PAPER))
+    learner.begin_sequence(name)
+    start = time.perf_counter()
+    steps = [learner.step(f, i) for i, f in enumerate(frames)]
+    seconds = time.perf_counter() - start
+    adapted = [r.seconds["total"] for r in steps if r.adapted]
+    return {
+        **_errors(frames, np.stack([r.T_world_cam for r in steps])),
+        "adapted_fraction": 1.0,
+        "learner_seconds_per_step": round(float(np.mean(adapted)), 3) if adapted else None,
+        "learner_seconds_per_frame": round(seconds / len(frames), 3),
+    }
+
+
+def only_source(nets: Networks, frames: list[Frame]) -> dict:
+    odometry = RealtimeOdometry(_copy(nets), RealtimeConfig(adapt=False)).start()
+    try:
+        result = play(odometry, frames, rate_hz=RATE_HZ)
+    finally:
+        odometry.stop()
+    return {**_errors(frames, result.poses), **_latency([e.latency_s for e in result.estimates])}
+
+
+def choose(results: dict[str, dict[str, Any]], settings: list[str]) -> dict[str, Any]:
+    """The rule of the module docstring, applied to ``results[drive][setting]``."""
+    names = list(results)
+
+    def mean(setting: str, key: str) -> float | None:
+        values = [results[d][setting].get(key) for d in names]
+        return None if any(v is None for v in values) else float(np.mean(values))
+
+    source = mean("only-source", "t_err_percent")
+    rows = []
+    for s in settings:
+        fractions = [results[d][s]["adapted_fraction"] for d in names]
+        rows.append(
+            {
+                "setting": s,
+                "mean_t_err_percent": mean(s, "t_err_percent"),
+                "min_adapted_fraction": float(min(fractions)),
+                "mean_learner_seconds_per_frame": mean(s, "learner_seconds_per_frame"),
+            }
+        )
+    rows = [r for r in rows if r["mean_t_err_percent"] is not None]
+    keeping_up = [r for r in rows if r["min_adapted_fraction"] >= 0.5]
+    if keeping_up:
+        best = min(keeping_up, key=lambda r: r["mean_t_err_percent"])
+        near = [
+            r for r in keeping_up if r["mean_t_err_percent"] <= best["mean_t_err_percent"] + 0.5
+        ]
+        chosen = min(near, key=lambda r: r["mean_learner_seconds_per_frame"])
+        why = "lowest mean t_err among settings adapting >= half the triplets on every drive"
+    else:
+        better = [r for r in rows if source is None or r["mean_t_err_percent"] < source]
+        chosen = max(better or rows, key=lambda r: r["min_adapted_fraction"])
+        why = "no setting adapts half the triplets everywhere: the highest smallest fraction"
+    return {"chosen": chosen["setting"], "why": why, "only_source_mean": source, "rows": rows}
+
+
+def plot(results: dict[str, dict[str, Any]], settings: list[str], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for drive, rows in results.items():
+        xs = [rows[s]["learner_seconds_per_frame"] for s in settings]
+        ys = [rows[s]["t_err_percent"] for s in settings]
+        (line,) = ax.plot(xs, ys, "o", label=f"{drive} (async)")
+        sync = rows["synchronous"]
+        ax.plot(
+            sync["learner_seconds_per_frame"],
+            sync["t_err_percent"],
+            "*",
+            ms=12,
+            color=line.get_color(),
+        )
+        ax.axhline(rows["only-source"]["t_err_percent"], color=line.get_color(), ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("learner seconds per frame (async settings; ★ synchronous, no time limit)")
+    ax.set_ylabel("t_err % (10–50 m)")
+    ax.set_title("asynchronous CoVIO at 10 Hz: error against learner cost (dotted: only-source)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", default="shipped")
+    parser.add_argument("--out", type=Path, default=HERE / "results" / "realtime_frontier.json")
+    parser.add_argument("--settings", nargs="+", default=None, help="only these (names)")
+    args = parser.parse_args()
+    from covio.models.checkpoint import load_checkpoint
+
+    torch.set_num_threads(1)  # the predictor's thread in this process; the learner has its own
+    nets = load_checkpoint(args.checkpoint).eval()
+    settings = dict(SETTINGS)
+    if cpu_description().get("amx_bf16"):
+        settings["paper c5 b3 bf16"] = {**PAPER, "precision": "bf16"}
+        settings["c1 b3 bf16"] = {"update_cycles": 1, "batch_size": 3, "precision": "bf16"}
+    if args.settings:
+        settings = {k: v for k, v in settings.items() if k in args.settings}
+    found = drives(nets.config.height, nets.config.width)
+    results: dict[str, dict[str, Any]] = {}
+    for name, frames in found.items():
+        results[name] = {"frames": len(frames)}
+        results[name]["only-source"] = only_source(nets, frames)
+        print(name, "only-source", results[name]["only-source"], flush=True)
+        torch.set_num_threads(2)
+        results[name]["synchronous"] = synchronous(nets, frames, name)
+        torch.set_num_threads(1)
+        print(name, "synchronous", results[name]["synchronous"], flush=True)
+        for setting, values in settings.items():
+            online = dataclasses.replace(OnlineConfig(), **values)
+            results[name][setting] = asynchronous(nets, frames, online, name)
+            print(name, setting, results[name][setting], flush=True)
+    out = {
+        "what": "asynchronous CoVIO at 10 Hz per setting and drive (one run each), against "
+        "only-source and synchronous CoVIO (c=5, b=3, 2 threads, no time limit)",
+        "lengths_m": list(LENGTHS_M),
+        "settings": settings,
+        "results": results,
+        "provenance": provenance(args.checkpoint),
+    }
+    if results and settings:
+        out["choice"] = choose(results, list(settings))
+        print("chosen:", json.dumps(out["choice"], indent=1), flush=True)
+        plot(results, list(settings), args.out.with_suffix(".png"))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out, json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
