@@ -1,0 +1,121 @@
+"""How much of the CPU's matrix throughput one CoVIO update step uses.
+
+Measures, in one run on this machine:
+
+* the CPU's matrix throughput: a 2048 × 2048 × 2048 ``torch.mm`` (float32; bfloat16 too, where
+  the CPU has AMX-BF16 units), best of 5, on 1 and on 2 torch threads, in GFLOP/s;
+* one synchronous update step (the shipped model, 320×96, a KITTI-like synthetic drive) per
+  setting — the paper's ``c = 5``, ``b = 3`` and the cheaper ones of
+  ``benchmarks/realtime_frontier.py`` — its floating-point work counted by
+  ``torch.utils.flop_counter.FlopCounterMode`` (convolutions and matrix products, forward and
+  backward; a multiply-add counts 2), its wall time (median of the steps after the first) and
+  so the achieved GFLOP/s and its fraction of the same thread count's ``torch.mm`` rate.
+
+Written to ``benchmarks/results/step_efficiency.json`` with the provenance record, and printed.
+
+    .venv/bin/python benchmarks/step_efficiency.py [--checkpoint CKPT] [--threads 1 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+from covio.io import atomic_write_text
+from covio.online import Learner, OnlineConfig
+from covio.provenance import cpu_description, provenance
+
+HERE = Path(__file__).resolve().parent
+SETTINGS: dict[str, dict[str, Any]] = {
+    "paper c5 b3": {"update_cycles": 5, "batch_size": 3},
+    "c1 b3": {"update_cycles": 1, "batch_size": 3},
+    "c1 b1": {"update_cycles": 1, "batch_size": 1},
+    "c1 b3 @192x64": {"update_cycles": 1, "batch_size": 3, "train_height": 64, "train_width": 192},
+}
+
+
+def matmul_gflops(dtype: torch.dtype, size: int = 2048, repeats: int = 5) -> float:
+    a = torch.randn(size, size).to(dtype)
+    b = torch.randn(size, size).to(dtype)
+    torch.mm(a, b)  # warm-up
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        torch.mm(a, b)
+        best = min(best, time.perf_counter() - start)
+    return 2 * size**3 / best / 1e9
+
+
+def step_cost(nets: Any, frames: list[Any], online: OnlineConfig, steps: int) -> dict[str, Any]:
+    learner = Learner(copy.deepcopy(nets), online, device="cpu")
+    learner.begin_sequence("drive")
+    times, flops = [], None
+    for i, frame in enumerate(frames):
+        if i == 3:  # count one adapted step's work (the history is full from frame 2 on)
+            with FlopCounterMode(display=False) as counter:
+                result = learner.step(frame, i)
+            flops = counter.get_total_flops()
+        else:
+            start = time.perf_counter()
+            result = learner.step(frame, i)
+            if result.adapted and i > 3:
+                times.append(time.perf_counter() - start)
+        if len(times) >= steps:
+            break
+    seconds = statistics.median(times)
+    return {"gflop_per_step": round((flops or 0) / 1e9, 2), "seconds_per_step": round(seconds, 3)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--checkpoint", default="shipped")
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--steps", type=int, default=4, help="timed steps per setting")
+    parser.add_argument("--out", type=Path, default=HERE / "results" / "step_efficiency.json")
+    args = parser.parse_args()
+    from covio.models.checkpoint import load_checkpoint
+    from covio.synth import SyntheticSequence
+
+    nets = load_checkpoint(args.checkpoint).eval()
+    cfg = nets.config
+    sequence = SyntheticSequence("sunny_city", 10 + args.steps, cfg.height, cfg.width, seed=3)
+    frames = [sequence[i] for i in range(len(sequence))]
+    amx = bool(cpu_description().get("amx_bf16"))
+    out: dict[str, Any] = {"resolution": f"{cfg.width}x{cfg.height}", "threads": {}}
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        peak = {"fp32": round(matmul_gflops(torch.float32), 1)}
+        if amx:
+            peak["bf16"] = round(matmul_gflops(torch.bfloat16), 1)
+        rows: dict[str, Any] = {}
+        for name, values in SETTINGS.items():
+            precisions = ["fp32", "bf16"] if amx else ["fp32"]
+            for precision in precisions:
+                online = dataclasses.replace(OnlineConfig(), precision=precision, **values)
+                row = step_cost(nets, frames, online, args.steps)
+                achieved = row["gflop_per_step"] / row["seconds_per_step"]
+                row["achieved_gflops"] = round(achieved, 1)
+                row["fraction_of_matmul"] = round(achieved / peak[precision], 3)
+                key = name if precision == "fp32" else f"{name} bf16"
+                rows[key] = row
+                mm = peak[precision]
+                print(f"{threads} thread(s) {key}: {row} (mm {mm} GFLOP/s)", flush=True)
+        out["threads"][str(threads)] = {"matmul_gflops": peak, "steps": rows}
+    out["provenance"] = provenance(args.checkpoint)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(args.out, json.dumps(out, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
