@@ -56,6 +56,7 @@ __all__ = [
     "add_output_file_option",
     "add_output_folder_option",
     "add_progress_option",
+    "add_realtime_learner_options",
     "add_run_options",
     "add_seeds_option",
     "add_source_format_option",
@@ -63,6 +64,7 @@ __all__ = [
     "add_trajectory_format_option",
     "add_trust_state_option",
     "add_viewer_options",
+    "apply_realtime_defaults",
     "check_required_options",
     "check_sequence_specs",
     "deprecated_positional",
@@ -707,6 +709,38 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--train-width", type=int, metavar="W", help="see --train-height")
     g.add_argument("--seed", type=int, default=d.seed)
     add_lengths_option(g, default_help="100 200 ... 800")
+
+
+def add_realtime_learner_options(parser: argparse.ArgumentParser) -> None:
+    """``--paper-settings`` for the commands whose learner runs beside a real-time predictor
+    (``covio run --async``, ``covio ros2 node``); their ``--update-cycles``, ``--batch-size``
+    and training resolution default to the real-time settings
+    (:data:`covio.realtime.defaults.REALTIME_LEARNER`), filled in by
+    :func:`apply_realtime_defaults` where the command line gives none."""
+    parser.add_argument(
+        "--paper-settings",
+        action="store_true",
+        help="the asynchronous learner with the paper's c=5, b=3 at the network resolution "
+        "(default: the real-time settings of benchmarks/realtime_frontier.py, "
+        "covio.realtime.defaults; explicit --update-cycles/--batch-size/--train-height win)",
+    )
+    parser.set_defaults(update_cycles=None, batch_size=None)
+
+
+def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> None:
+    """Fill the learner options that :func:`add_realtime_learner_options` left unset: the
+    real-time settings where ``asynchronous`` and not ``--paper-settings``, else the paper's."""
+    from covio.online import OnlineConfig
+    from covio.realtime.defaults import PAPER_LEARNER, REALTIME_LEARNER
+
+    preset = REALTIME_LEARNER if asynchronous and not args.paper_settings else PAPER_LEARNER
+    defaults = OnlineConfig()
+    for key in ("update_cycles", "batch_size"):
+        if getattr(args, key) is None:
+            setattr(args, key, preset.get(key, getattr(defaults, key)))
+    given = args.train_height is not None or args.train_width is not None
+    if not given and "train_height" in preset:
+        args.train_height, args.train_width = preset["train_height"], preset["train_width"]
 
 
 def learner_config(args: argparse.Namespace) -> OnlineConfig:

@@ -9,8 +9,10 @@ from pathlib import Path
 from covio.cli.options import (
     add_checkpoint_option,
     add_learner_options,
+    add_realtime_learner_options,
     add_source_format_option,
     add_source_options,
+    apply_realtime_defaults,
     learner_config,
     source_options,
 )
@@ -67,6 +69,7 @@ def _register_node(commands: argparse._SubParsersAction) -> None:
         "--state", type=Path, metavar="DIR", help="save the learner here on shutdown; continue it"
     )
     add_learner_options(p)
+    add_realtime_learner_options(p)
     p.add_argument(
         "--no-learner", action="store_true", help="the predictor alone (= --mode only-source)"
     )
@@ -172,6 +175,7 @@ def node_settings(args: argparse.Namespace) -> object:
 
     from covio.ros2.node import NodeSettings
 
+    apply_realtime_defaults(args, asynchronous=True)
     online = learner_config(args)
     if online.baseline is not None or online.gyro != "off":
         raise OptionError(

@@ -10,9 +10,11 @@ from typing import TYPE_CHECKING
 from covio.cli.commands import add_command_parser
 from covio.cli.options import (
     add_hidden_alias,
+    add_realtime_learner_options,
     add_run_options,
     add_trust_state_option,
     add_viewer_options,
+    apply_realtime_defaults,
     check_sequence_specs,
     learner_config,
     lengths_m,
@@ -48,7 +50,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     add_run_options(p, out_help="run directory (created)", sequences_metavar="SOURCE")
-    p.add_argument("--async", dest="asynchronous", action="store_true", help="asynchronous CoVIO")
+    p.add_argument(
+        "--async",
+        dest="asynchronous",
+        action="store_true",
+        help="asynchronous CoVIO, its learner with the real-time settings (see --paper-settings)",
+    )
+    add_realtime_learner_options(p)
     rate = p.add_argument(
         "--rate-hz", type=float, default=None, metavar="HZ", help="replay rate (default: recorded)"
     )
@@ -92,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from covio.cli.adapt import adapt_run, print_sequence_summary
 
     torch.set_num_threads(args.predictor_threads)
+    apply_realtime_defaults(args, args.asynchronous)
     with live_view(args) as view:
         if not args.asynchronous:
             adapt_run(args, view, command="run").run(

@@ -1,0 +1,27 @@
+"""The asynchronous learner's default settings: what keeps up in real time on a robot's CPU.
+
+The paper's ``c = 5`` update cycles on ``b = 3`` triplets at the network resolution cost one to
+two seconds per step on a 2-core CPU at 320×96, so at 10 Hz the learner adapts a few per cent
+of the triplets. ``benchmarks/realtime_frontier.py`` runs asynchronous CoVIO across the
+settings that trade the learner's cost for learning and picks, by a rule fixed before the sweep,
+the one :data:`REALTIME_LEARNER` holds; ``covio run --async`` and ``covio ros2 node`` use it
+unless ``--paper-settings`` (or an explicit ``--update-cycles``, ``--batch-size``,
+``--train-height/--train-width``) says otherwise. Measured numbers: docs/realtime-and-robot.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from covio.online import OnlineConfig
+
+__all__ = ["PAPER_LEARNER", "REALTIME_LEARNER", "realtime_online_config"]
+
+PAPER_LEARNER: dict[str, Any] = {"update_cycles": 5, "batch_size": 3}
+REALTIME_LEARNER: dict[str, Any] = {}  # filled from the frontier (see the module docstring)
+
+
+def realtime_online_config(config: OnlineConfig, *, paper: bool = False) -> OnlineConfig:
+    """``config`` with the asynchronous defaults (or the paper's settings with ``paper``)."""
+    return dataclasses.replace(config, **(PAPER_LEARNER if paper else REALTIME_LEARNER))
