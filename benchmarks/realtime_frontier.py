@@ -218,12 +218,12 @@ def plot(results: dict[str, dict[str, Any]], settings: list[str], path: Path) ->
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for drive, rows in results.items():
-        xs = [rows[s]["learner_seconds_per_frame"] for s in settings]
+        xs = [rows[s]["learner_seconds_per_step"] for s in settings]
         ys = [rows[s]["t_err_percent"] for s in settings]
         (line,) = ax.plot(xs, ys, "o", label=f"{drive} (async)")
         sync = rows["synchronous"]
         ax.plot(
-            sync["learner_seconds_per_frame"],
+            sync["learner_seconds_per_step"],
             sync["t_err_percent"],
             "*",
             ms=12,
@@ -231,7 +231,9 @@ def plot(results: dict[str, dict[str, Any]], settings: list[str], path: Path) ->
         )
         ax.axhline(rows["only-source"]["t_err_percent"], color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
-    ax.set_xlabel("learner seconds per frame (async settings; ★ synchronous, no time limit)")
+    # Per step, not per frame: a learner that cannot keep up is busy all the time, so its
+    # seconds per replayed frame are the frame interval whatever the setting.
+    ax.set_xlabel("learner seconds per update step (async settings; ★ synchronous, no limit)")
     ax.set_ylabel("t_err % (10–50 m)")
     ax.set_title("asynchronous CoVIO at 10 Hz: error against learner cost (dotted: only-source)")
     ax.legend(fontsize=7)

@@ -19,7 +19,12 @@ from covio.online import OnlineConfig
 __all__ = ["PAPER_LEARNER", "REALTIME_LEARNER", "realtime_online_config"]
 
 PAPER_LEARNER: dict[str, Any] = {"update_cycles": 5, "batch_size": 3}
-REALTIME_LEARNER: dict[str, Any] = {}  # filled from the frontier (see the module docstring)
+# benchmarks/results/realtime_frontier.json (2026-12-23, AMD EPYC Zen 2, 2 cores, no AMX; the
+# shipped model at 320×96, 10 Hz): no setting adapted half the triplets on every drive, so the
+# rule's fallback chose the one adapting the most (30–33 %, 0.29 s per step), which also had
+# the lowest mean t_err of the nine settings (39.9 % against 43.9 % for the paper's c = 5,
+# b = 3 adapting 4–6 %, and 61.5 % for only-source). b = 1: no replay samples in the batch.
+REALTIME_LEARNER: dict[str, Any] = {"update_cycles": 1, "batch_size": 1}
 
 
 def realtime_online_config(config: OnlineConfig, *, paper: bool = False) -> OnlineConfig:
