@@ -1,14 +1,15 @@
 """Latency of the ROS 2 node: image in → Odometry out, at 10 Hz, 320×96, beside the learner.
 
-The node (``covio ros2 node``, the shipped model, the learner on with its default settings:
-b = 3, c = 5, one torch thread) runs as its own process; this script renders a synthetic drive
-(``synth:sunny_city`` at the shipped model's 320×96), publishes it at ``--rate-hz`` with each
-image stamped with the wall time at which it is sent (:func:`covio.ros2.play.publish_frames`,
-``stamp="now"``) and subscribes ``/covio/odometry``: the latency of a frame is the wall time at
-which its Odometry arrives minus its image's stamp (DDS both ways, decoding, pairing, PoseNet,
-the learner's gate and mailbox; all on this machine, loopback DDS). The node's own figure
-(image callback → Odometry published) comes from its status topic. The first ``--warmup``
-frames are left out of the percentiles.
+The node (``covio ros2 node``, the shipped model, the learner on with its default settings: the
+real-time ones of ``covio.realtime.defaults``, or the paper's b = 3, c = 5 with
+``--paper-settings``; one torch thread) runs as its own process; this script renders a synthetic
+drive (``synth:sunny_city`` at the shipped model's 320×96), publishes it at ``--rate-hz`` with
+each image stamped with the wall time at which it is sent
+(:func:`covio.ros2.play.publish_frames`, ``stamp="now"``) and subscribes ``/covio/odometry``:
+the latency of a frame is the wall time at which its Odometry arrives minus its image's stamp
+(DDS both ways, decoding, pairing, PoseNet, the learner's gate and mailbox; all on this machine,
+loopback DDS). The node's own figure (image callback → Odometry published) comes from its status
+topic. The first ``--warmup`` frames are left out of the percentiles.
 
 Writes benchmarks/results/ros2_latency.json (with :func:`covio.provenance.provenance`) and
 prints it:
@@ -34,6 +35,7 @@ import numpy as np
 
 from covio.io import atomic_write_text
 from covio.provenance import provenance
+from covio.realtime.defaults import REALTIME_LEARNER
 
 RESULTS = Path(__file__).parent / "results" / "ros2_latency.json"
 
@@ -45,6 +47,9 @@ def main() -> int:
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--domain", default="sunny_city")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--paper-settings", action="store_true", help="the node's learner with b = 3, c = 5"
+    )
     args = parser.parse_args()
 
     from covio.models.checkpoint import load_checkpoint, save_checkpoint
@@ -71,6 +76,8 @@ def main() -> int:
         command = [sys.executable, "-m", "covio.ros2", "ros2", "node"]
         command += ["--checkpoint", str(checkpoint), "--domain-id", str(domain)]
         command += ["--status-hz", "2"]
+        if args.paper_settings:
+            command += ["--paper-settings"]
         node_log = Path(tmp) / "node.log"
         node_process = subprocess.Popen(
             command, stdout=node_log.open("wb"), stderr=subprocess.STDOUT, env=env
@@ -128,7 +135,13 @@ def main() -> int:
             "rate_hz": args.rate_hz,
             "resolution": [height, width],
             "warmup_frames_left_out": args.warmup,
-            "learner": "on (b=3, c=5, 1 thread, publish every step)",
+            "learner": "on ("
+            + (
+                "b=3, c=5 (--paper-settings)"
+                if args.paper_settings
+                else f"the real-time defaults {REALTIME_LEARNER}"
+            )
+            + ", 1 thread, publish every step)",
             "dds": "loopback UDP + shared memory (covio.ros2.dds)",
             "node_threads": "OMP_NUM_THREADS=1",
         },
