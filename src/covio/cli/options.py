@@ -750,6 +750,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
     from covio.online import OnlineConfig
     from covio.replay import ReplayConfig
 
+    d = OnlineConfig()  # where a command left c and b unset (apply_realtime_defaults not called)
     with option_values():
         replay = ReplayConfig(
             max_size=None if args.replay_max_size == 0 else args.replay_max_size,
@@ -762,8 +763,8 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             adapt=args.mode in ("covio", "no-replay"),
             baseline=args.mode if args.mode in BASELINE_MODES else None,
             gyro=args.gyro,
-            batch_size=1 if args.mode == "no-replay" else args.batch_size,
-            update_cycles=args.update_cycles,
+            batch_size=1 if args.mode == "no-replay" else _or(args.batch_size, d.batch_size),
+            update_cycles=_or(args.update_cycles, d.update_cycles),
             learning_rate=args.learning_rate,
             min_distance_m=args.min_distance_m,
             replay=replay,
@@ -779,6 +780,10 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             train_height=args.train_height,
             train_width=args.train_width,
         )
+
+
+def _or(value: int | None, default: int) -> int:
+    return default if value is None else value
 
 
 def add_run_options(
