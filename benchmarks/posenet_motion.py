@@ -59,20 +59,10 @@ MIN_PAIRS, SLOPE_TOLERANCE = 10, 0.15
 
 def _frames(name: str, height: int, width: int) -> list[Any] | None:
     if name == "kitti_06_excerpt":
-        if not SHARED.is_dir():
-            return None
-        from covio.data.sources import open_source
+        return _kitti(SHARED, height, width)
+    from covio.synth import SyntheticSequence
 
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # speed from the poses: not used here
-            opened = open_source(
-                SHARED, height=height, width=width, nominal_rate_hz=10, speed_from_poses=True
-            )
-        (sequence,) = opened if isinstance(opened, list) else [opened]
-    else:
-        from covio.synth import SyntheticSequence
-
-        sequence = SyntheticSequence(name, 30, height, width, seed=77)
+    sequence = SyntheticSequence(name, 30, height, width, seed=77)
     return [sequence[i] for i in range(len(sequence))]
 
 

@@ -18,6 +18,7 @@ every 2 ms), so the IMU is exact before noise.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.signal import lfilter
@@ -230,6 +231,14 @@ class Drive:
     accel_grid_mps2: np.ndarray | None = None
     braking_pitch_rad_per_mps2: float = 0.0  # pitch = this × longitudinal acceleration
 
+    @cached_property
+    def _suspension_accel(self) -> np.ndarray:
+        """The sampled acceleration through the suspension's first-order low pass, on
+        ``time_grid_s`` (filtered once: every pose and IMU query reads it)."""
+        assert self.accel_grid_mps2 is not None
+        alpha = TIME_STEP_S / PITCH_RESPONSE_S
+        return np.asarray(lfilter([alpha], [1.0, alpha - 1.0], self.accel_grid_mps2))
+
     def _pitch_accel(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The acceleration the body pitches with, and its rate. With a sampled speed the
         acceleration jumps where a curve's limit starts to act; the suspension answers over
@@ -237,8 +246,7 @@ class Drive:
         if self.accel_grid_mps2 is None:
             a = self.speed(t)[1]
             return a, _blend_second_derivative(self.speed_times_s, self.speed_values_mps, t)
-        alpha = TIME_STEP_S / PITCH_RESPONSE_S
-        smooth = lfilter([alpha], [1.0, alpha - 1.0], self.accel_grid_mps2)
+        smooth = self._suspension_accel
         # The slope of the linear interpolation in t's cell: the exact derivative of the pitch.
         grid = self.time_grid_s
         cell = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
