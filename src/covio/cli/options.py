@@ -707,6 +707,14 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         "batch resized, poses still read at the network resolution (default: the network's)",
     )
     g.add_argument("--train-width", type=int, metavar="W", help="see --train-height")
+    g.add_argument(
+        "--source-decay",
+        type=float,
+        default=d.source_decay,
+        metavar="RHO",
+        help="after every update each decoder weight moves this fraction of the way back to "
+        "the source model's (consolidation against forgetting; default 0: the paper's)",
+    )
     g.add_argument("--seed", type=int, default=d.seed)
     add_lengths_option(g, default_help="100 200 ... 800")
 
@@ -779,6 +787,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             loss=LossConfig(rotation_weight=args.gyro_loss_weight if "loss" in args.gyro else 0.0),
             train_height=args.train_height,
             train_width=args.train_width,
+            source_decay=args.source_decay,
         )
 
 

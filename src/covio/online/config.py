@@ -85,6 +85,14 @@ class OnlineConfig:
             still read at the network resolution: the output pose is then PoseNet's on the
             full-resolution pair after the update. The buffer's features stay those of the
             full-resolution centre image. ``None`` (default): the network resolution.
+        source_decay: beyond the paper: after every optimiser step each learning weight moves
+            this fraction of the way back to the value it had when the learner was built (the
+            source model's; a decoupled decay towards the source weights in the spirit of
+            L2-SP, consolidation against forgetting). ``0`` (default): the paper's learner. With
+            Adam's steps of about the learning rate, a weight can drift at most about
+            ``learning_rate / source_decay`` from its source value, and what an update taught
+            fades with a half-life of ``ln 2 / source_decay`` steps (``1e-3``: about 690
+            steps, 140 kept frames at ``c = 5``).
     """
 
     adapt: bool = True
@@ -107,8 +115,12 @@ class OnlineConfig:
     gyro: GyroUse = "off"
     train_height: int | None = None
     train_width: int | None = None
+    source_decay: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.source_decay, (int, float)) and 0.0 <= self.source_decay < 1.0):
+            raise ValueError(f"source_decay must be in [0, 1), got {self.source_decay!r}")
+        object.__setattr__(self, "source_decay", float(self.source_decay))
         if self.baseline is not None and self.baseline not in BASELINES:
             raise ValueError(
                 f"baseline: expected one of {BASELINES} or None, got {self.baseline!r}"

@@ -78,6 +78,8 @@ class UpdateCycles:
         generator: the tie noise's random generator (its state is set per frame).
         device: where the networks run.
         micro_batch_size: samples per forward/backward pass (``None``: the whole batch).
+        anchors: with ``config.source_decay > 0``, the weights each of ``parameters`` decays
+            towards after every optimiser step (the source model's).
 
     :attr:`updates` counts the optimiser steps taken (skipped ones are counted in the step's
     :class:`StepResult`).
@@ -93,7 +95,11 @@ class UpdateCycles:
         generator: torch.Generator,
         device: torch.device,
         micro_batch_size: int | None,
+        anchors: list[Tensor] | None = None,
     ) -> None:
+        if config.source_decay > 0 and anchors is None:
+            raise ValueError("source_decay > 0 needs the anchors (the source weights)")
+        self.anchors = anchors if config.source_decay > 0 else None
         self.nets = nets
         self.config = config
         self.optimizer = optimizer
@@ -306,6 +312,9 @@ class UpdateCycles:
             else:
                 self.scaler.step(self.optimizer)
                 self.scaler.update()
+            if self.anchors is not None:  # decoupled decay towards the source weights
+                with torch.no_grad():
+                    torch._foreach_lerp_(self.parameters, self.anchors, self.config.source_decay)
             self.updates += 1
         result.adapted = self.config.update_cycles > 0
         if self.config.update_cycles == 0:

@@ -94,6 +94,10 @@ class Learner:
         self.depth_outputs = networks.config.depth_outputs
         self.height, self.width = networks.config.height, networks.config.width
         self.parameters = freeze_for_adaptation(self.nets)
+        # ``source_decay``: the learning weights as built (the source model's), the anchors.
+        self.anchors = (
+            [p.detach().clone() for p in self.parameters] if config.source_decay > 0 else None
+        )
         self.optimizer = torch.optim.Adam(self.parameters, lr=config.learning_rate)
         self.scaler = grad_scaler(config.precision, self.device)
         self.buffer = buffer if buffer is not None else config.make_buffer()
@@ -307,6 +311,7 @@ class Learner:
             self.generator,
             self.device,
             self.micro_batch_size,
+            self.anchors,
         )
         pair = (self._history[-2].tensor, self._history[-1].tensor)
         if cfg.straightforward:

@@ -1,0 +1,135 @@
+"""``OnlineConfig.source_decay``: after every optimiser step each learning weight moves a fixed
+fraction of the way back to the source model's (checked against Adam's step computed alone),
+drift stays bounded, the anchors survive a save and load, and the command line passes it."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+
+from covio.cli import build_parser
+from covio.cli.options import learner_config
+from covio.models.bundle import ModelConfig, Networks
+from covio.online import Learner, OnlineConfig
+from covio.replay import ReplayConfig
+from covio.synth import SyntheticSequence
+
+H = W = 64
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@pytest.fixture(scope="module")
+def networks() -> Networks:
+    torch.manual_seed(0)
+    return Networks(ModelConfig(height=H, width=W, backbone="tiny"))
+
+
+@pytest.fixture(scope="module")
+def frames():
+    seq = SyntheticSequence("forest_road", frames=7, height=H, width=W, seed=1)
+    return [seq[i] for i in range(len(seq))]
+
+
+def _decoders(nets: Networks) -> dict[str, torch.Tensor]:
+    return {
+        k: v.detach().clone()
+        for k, v in nets.state_dict().items()
+        if k.startswith(("depth_decoder.", "pose_decoder."))
+    }
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.0, 2.0, float("nan"), "0.1"])
+def test_source_decay_outside_0_1_is_refused(value) -> None:
+    with pytest.raises(ValueError, match="source_decay"):
+        OnlineConfig(source_decay=value)
+
+
+def test_the_default_is_the_papers_learner_and_round_trips() -> None:
+    assert OnlineConfig().source_decay == 0.0
+    config = OnlineConfig(source_decay=1e-3)
+    assert OnlineConfig.from_dict(config.to_dict()) == config
+    old = config.to_dict()
+    del old["source_decay"]  # a learner state or run.json written before the setting
+    assert OnlineConfig.from_dict(old).source_decay == 0.0
+
+
+def test_one_update_is_adams_step_then_the_lerp_towards_the_source(networks, frames) -> None:
+    # The first update starts from the source weights in both learners, so its gradient and
+    # Adam's step are the same; the decayed weights must be Adam's result moved a fraction ρ
+    # of the way back: θ = θ_adam + ρ (θ_source − θ_adam).
+    rho = 0.25
+    source = _decoders(networks)
+    plain = OnlineConfig(update_cycles=1, batch_size=1)
+    decayed = OnlineConfig(update_cycles=1, batch_size=1, source_decay=rho)
+    results = {}
+    for name, config in (("plain", plain), ("decayed", decayed)):
+        learner = Learner(copy.deepcopy(networks), config)
+        learner.begin_sequence("test")
+        for i, frame in enumerate(frames[:3]):
+            learner.step(frame, i)
+        assert learner.updates == 1
+        results[name] = _decoders(learner.nets)
+    moved = 0.0
+    for key, theta_source in source.items():
+        adam = results["plain"][key]
+        expected = adam + rho * (theta_source - adam)
+        torch.testing.assert_close(results["decayed"][key], expected, rtol=1e-6, atol=1e-7)
+        moved += float((adam - theta_source).abs().sum())
+    assert moved > 0  # Adam did move the decoders
+
+
+def test_drift_from_the_source_stays_within_the_decays_bound(networks, frames) -> None:
+    # Adam moves a weight by at most about 3.2 · lr per step (β1 = 0.9, β2 = 0.999); with
+    # the decay after it the distance d obeys d' ≤ (1 − ρ)(d + 3.2 lr): d ≤ 3.2 lr (1 − ρ) / ρ.
+    rho, lr = 0.5, 1e-4
+    config = OnlineConfig(
+        update_cycles=3, learning_rate=lr, source_decay=rho, replay=ReplayConfig(threshold=1.01)
+    )
+    source = _decoders(networks)
+    learner = Learner(copy.deepcopy(networks), config)
+    learner.begin_sequence("test")
+    for i, frame in enumerate(frames):
+        learner.step(frame, i)
+    assert learner.updates == 3 * (len(frames) - 2)
+    after = _decoders(learner.nets)
+    drift = max(float((after[k] - source[k]).abs().max()) for k in source)
+    assert 0 < drift <= 3.2 * lr * (1 - rho) / rho
+    # Without the decay the same run drifts further.
+    free = Learner(copy.deepcopy(networks), OnlineConfig(update_cycles=3, learning_rate=lr))
+    free.begin_sequence("test")
+    for i, frame in enumerate(frames):
+        free.step(frame, i)
+    free_after = _decoders(free.nets)
+    assert max(float((free_after[k] - source[k]).abs().max()) for k in source) > drift
+
+
+@pytest.mark.heavy
+def test_a_loaded_learner_decays_towards_the_source_not_the_saved_weights(
+    networks, frames, tmp_path
+) -> None:
+    # Learner.load builds the learner on the source networks, then loads the saved decoders:
+    # the anchors are the source's, so the resumed run continues the uninterrupted one exactly.
+    config = OnlineConfig(update_cycles=2, source_decay=0.05, replay=ReplayConfig(threshold=1.01))
+    reference = Learner(copy.deepcopy(networks), config)
+    reference.begin_sequence("test")
+    for i, frame in enumerate(frames[:4]):
+        reference.step(frame, i)
+    reference.save(tmp_path / "state")
+    for i, frame in enumerate(frames[4:], start=4):
+        reference.step(frame, i)
+    resumed = Learner.load(tmp_path / "state", copy.deepcopy(networks))
+    assert resumed.config.source_decay == 0.05
+    for i, frame in enumerate(frames[4:], start=4):
+        resumed.step(frame, i)
+    for key, value in _decoders(reference.nets).items():
+        assert torch.equal(value, _decoders(resumed.nets)[key]), key
+
+
+def test_the_cli_passes_the_source_decay() -> None:
+    argv = ["adapt", "synth:sunny_city", "--checkpoint", "shipped", "--out", "x"]
+    assert learner_config(build_parser().parse_args(argv)).source_decay == 0.0
+    args = build_parser().parse_args([*argv, "--source-decay", "0.001"])
+    assert learner_config(args).source_decay == 0.001
