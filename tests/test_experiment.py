@@ -142,6 +142,80 @@ def test_tables_are_the_numbers_of_the_jobs_files(finished: Finished) -> None:
     assert page.count("<img") == len(tables) and "only-source" in page
 
 
+@pytest.mark.heavy
+def test_the_buffer_table_follows_the_jobs_logs(finished: Finished) -> None:
+    # θ = 1.01 admits every offer and N = 100 is never reached in 6 frames: every kept triplet
+    # is admitted, nothing is evicted, and the buffer is never full. The counts are checked
+    # against the per-frame logs (log.csv), the shares against the buffer that was saved.
+    spec, out = finished.spec, finished.out
+    table = next(t for t in finished.tables if t.name == "tiny_buffer")
+    index = {c: k for k, c in enumerate(table.columns)}
+    for s, seed in enumerate(spec.seeds):
+        job = out / "jobs" / f"covio__s{seed}"
+        names = [f"forest_road_s{1 + 100 * seed}", f"snowy_road_s{2 + 100 * seed}"]
+        held = 0
+        for position, name in enumerate(names):
+            folder = job / f"{position:02d}_{name}"
+            log = np.genfromtxt(folder / "log.csv", delimiter=",", names=True)
+            label = ["forest_road", "snowy_road"][position]
+            row = table.values[s, 1]
+
+            def cell(key: str, label: str = label, row: np.ndarray = row) -> float:
+                return float(row[index[f"buffer {label}: {key}"]])
+
+            assert cell("admitted") == log["added"].sum() > 0
+            assert cell("evicted") == 0 and np.isnan(cell("full at frame"))
+            held += int(log["added"].sum())
+            assert cell("size at end") == held == log["buffer_size"][-1]
+            drawn, other = log["replay_samples"].sum(), log["replay_other"].sum()
+            assert cell("replay from others %") == pytest.approx(100 * other / drawn)
+            metrics = _metrics(folder)
+            assert metrics["buffer_sources"] == {
+                n: int(sum(log_added))
+                for n, log_added in (
+                    (
+                        names[k],
+                        np.genfromtxt(
+                            job / f"{k:02d}_{names[k]}" / "log.csv", delimiter=",", names=True
+                        )["added"],
+                    )
+                    for k in range(position + 1)
+                )
+            }
+            if position == 0:  # nothing earlier to replay or hold
+                assert other == 0 and cell("held from earlier %") == 0
+            else:
+                assert other > 0
+                first = metrics["buffer_sources"][names[0]]
+                assert cell("held from earlier %") == pytest.approx(100 * first / held)
+    # Only-source keeps no buffer: no draws, nothing admitted.
+    only = table.values[:, 0]
+    assert np.all(only[:, index["buffer forest_road: admitted"]] == 0)
+    assert np.all(np.isnan(only[:, index["buffer forest_road: replay from others %"]]))
+
+
+def test_buffer_over_a_sequence_by_hand() -> None:
+    from covio.runs.adapt import buffer_over_sequence
+    from covio.runs.record import SequenceRecord
+
+    record = SequenceRecord("drive")
+    sizes, drawn, other = [0, 1, 2, 3, 3, 3], [0, 0, 1, 2, 2, 2], [0, 0, 0, 1, 2, 0]
+    record.indices = [10, 11, 12, 13, 14, 15]
+    record.rows = [
+        {"buffer_size": float(a), "replay_samples": float(b), "replay_other": float(c)}
+        for a, b, c in zip(sizes, drawn, other, strict=True)
+    ]
+    assert buffer_over_sequence(record, 3) == {
+        "buffer_full_at_frame": 13,
+        "replay_drawn": 7,
+        "replay_other_fraction": 3 / 7,
+    }
+    assert buffer_over_sequence(record, 4)["buffer_full_at_frame"] is None
+    assert buffer_over_sequence(record, None)["buffer_full_at_frame"] is None
+    record.rows = [{"buffer_size": 0.0, "replay_samples": 0.0}] * 6
+    assert buffer_over_sequence(record, 3)["replay_other_fraction"] is None
+
+
 @pytest.mark.slow
 def test_a_killed_experiment_resumes_and_two_jobs_at_once_give_the_same_tables(
     finished: Finished, tmp_path: Path, capsys: pytest.CaptureFixture[str]

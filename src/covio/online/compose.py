@@ -52,13 +52,15 @@ def offer_and_draw(
 ) -> list[ReplaySample]:
     """Offer ``sample`` to ``buffer``, then draw up to ``count`` others; says what happened in
     ``result`` (``added``, ``evicted``, ``max_similarity``, ``replay_samples``,
-    ``replay_short``)."""
+    ``replay_short``, ``replay_other``)."""
     added, evicted = buffer.offer(sample)
     result.added, result.evicted = added, evicted
     result.max_similarity = buffer.last_max_similarity
     draw = buffer.sample(count, exclude=sample.key)
     result.replay_samples = len(draw.samples)
     result.replay_short = draw.short
+    here = sample.meta.get("sequence")
+    result.replay_other = sum(s.meta.get("sequence") != here for s in draw.samples)
     return draw.samples
 
 

@@ -36,7 +36,8 @@ class StepResult:
             NaN when no triplet was offered or the buffer was empty.
         evicted: keys removed from the buffer by this step.
         replay_samples: replay samples in the batch; ``replay_short``: fewer than ``b − 1``
-            were available.
+            were available; ``replay_other``: how many of them come from another sequence than
+            the current triplet's (by the sequence name the learner was given).
         nonfinite_updates: cycles whose update was skipped for a non-finite loss/gradient.
         key: the triplet's buffer key (``"<sequence>/<frame index>"``), or ``None``.
     """
@@ -56,6 +57,7 @@ class StepResult:
     evicted: list[str] = field(default_factory=list)
     replay_samples: int = 0
     replay_short: bool = False
+    replay_other: int = 0
     nonfinite_updates: int = 0
     key: str | None = None
 
@@ -79,6 +81,7 @@ class StepResult:
         "evicted",
         "replay_samples",
         "replay_short",
+        "replay_other",
         "nonfinite_updates",
     )
 
@@ -105,5 +108,6 @@ class StepResult:
             "evicted": float(len(self.evicted)),
             "replay_samples": float(self.replay_samples),
             "replay_short": float(self.replay_short),
+            "replay_other": float(self.replay_other),
             "nonfinite_updates": float(self.nonfinite_updates),
         }

@@ -117,13 +117,46 @@ class RunProgress:
         return cls(finished=tuple(finished), **values)
 
 
-def learner_metrics(learner: Learner) -> dict[str, object]:
+def learner_metrics(learner: Learner, record: SequenceRecord | None = None) -> dict[str, object]:
     """The learner's numbers that a sequence folder's ``metrics.json`` adds to
-    :func:`~covio.runs.sequence_metrics`."""
-    return {
+    :func:`~covio.runs.sequence_metrics`: the buffer's size, its counters since the first
+    sequence (``offers``, ``rejected``, ``admitted``, ``evicted``, ``removed``;
+    :meth:`covio.replay.DiversitySelector.counters`), the samples it holds per sequence and the
+    update counts; with the sequence's ``record`` also the buffer over this sequence:
+    ``buffer_full_at_frame`` (the first frame after which it held its capacity ``N``; ``None``:
+    never, or no capacity), ``replay_drawn`` and ``replay_other_fraction`` (the replay samples
+    drawn for this sequence's updates and the share of them from other sequences; ``None``
+    without any)."""
+    sources: dict[str, int] = {}
+    for sample in learner.buffer.samples():
+        name = str(sample.meta.get("sequence", "?"))
+        sources[name] = sources.get(name, 0) + 1
+    metrics: dict[str, object] = {
         "buffer_size": len(learner.buffer),
+        "buffer_counters": learner.buffer.selector.counters(),
+        "buffer_sources": sources,
         "optimizer_updates": learner.updates,
         "nonfinite_updates": learner.nonfinite_updates,
+    }
+    if record is not None:
+        metrics.update(buffer_over_sequence(record, learner.buffer.config.max_size))
+    return metrics
+
+
+def buffer_over_sequence(record: SequenceRecord, capacity: int | None) -> dict[str, object]:
+    """``buffer_full_at_frame``, ``replay_drawn`` and ``replay_other_fraction`` of one
+    sequence's log (see :func:`learner_metrics`)."""
+    sizes = [row.get("buffer_size", float("nan")) for row in record.rows]
+    full_at = None
+    if capacity is not None:
+        full = [i for i, size in zip(record.indices, sizes, strict=True) if size >= capacity]
+        full_at = int(full[0]) if full else None
+    drawn = sum(float(row.get("replay_samples", 0.0)) for row in record.rows)
+    other = sum(float(row.get("replay_other", 0.0)) for row in record.rows)
+    return {
+        "buffer_full_at_frame": full_at,
+        "replay_drawn": int(drawn),
+        "replay_other_fraction": other / drawn if drawn else None,
     }
 
 
@@ -305,7 +338,9 @@ class AdaptRun:
             if not len(record):
                 raise DataError("no frame could be read", source=name)
             metrics = sequence_metrics(
-                record, self.lengths_m, {"position": index, **learner_metrics(learner)}
+                record,
+                self.lengths_m,
+                {"position": index, **learner_metrics(learner, record)},
             )
             self._write_sequence(learner, record, folders[index], metrics)
             finished.append(folders[index])

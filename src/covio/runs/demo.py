@@ -149,7 +149,9 @@ def run_demo(
             record = run_learner_on(learner, frames, name, progress=progress)
             records[mode][name] = record
             metrics = sequence_metrics(
-                record, lengths, {"mode": mode, "position": index, **learner_metrics(learner)}
+                record,
+                lengths,
+                {"mode": mode, "position": index, **learner_metrics(learner, record)},
             )
             write_sequence_folder(run_dir, f"{index:02d}_{name}", record, metrics)
             rows[name] = _cell(metrics)

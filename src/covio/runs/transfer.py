@@ -62,7 +62,7 @@ def transfer_matrix(
         record = run_learner_on(
             on, opened[name], name, skip_bad_frames=skip_bad_frames, progress=progress
         )
-        return record, sequence_metrics(record, lengths_m, learner_metrics(on))
+        return record, sequence_metrics(record, lengths_m, learner_metrics(on, record))
 
     def adapt(name: str) -> tuple[float, float]:
         record, metrics = run(learner, name)

@@ -80,6 +80,39 @@ def _continual_cells(spec: ExperimentSpec, directory: Path) -> tuple[list[str], 
         rq = retention_quality(with_, without)
     columns += ["AQ_trans", "AQ_rot", "RQ_trans", "RQ_rot"]
     values += [*aq, *rq]
+    buffer_columns, buffer_values = _buffer_cells(names, online)
+    return columns + buffer_columns, values + buffer_values
+
+
+def _buffer_cells(names: list[str], online: list[dict[str, Any]]) -> tuple[list[str], list[float]]:
+    """The replay buffer over each sequence (:func:`covio.runs.learner_metrics`): the frame
+    it first held N (NaN: never), the offers admitted and the samples evicted during the
+    sequence, the share of the replay draws from other sequences, and what it holds at the end
+    (size, and the share from earlier sequences). NaN where a run has none of them (written
+    before they were recorded)."""
+    columns: list[str] = []
+    values: list[float] = []
+    before = {"admitted": 0.0, "evicted": 0.0}
+    for name, metrics in zip(names, online, strict=True):
+        counters = metrics.get("buffer_counters") or {}
+        full_at = metrics.get("buffer_full_at_frame")
+        other = metrics.get("replay_other_fraction")
+        size = _number(metrics, "buffer_size")
+        sources = metrics.get("buffer_sources")
+        earlier = float("nan")
+        if isinstance(sources, dict) and size > 0:
+            earlier = 100.0 * (size - float(sources.get(str(metrics.get("sequence")), 0))) / size
+        cells = {"full at frame": float(full_at) if full_at is not None else float("nan")}
+        for key in ("admitted", "evicted"):
+            total = counters.get(key)
+            cells[key] = float(total) - before[key] if isinstance(total, int) else float("nan")
+            before[key] = float(total) if isinstance(total, int) else before[key]
+        cells["replay from others %"] = 100.0 * other if other is not None else float("nan")
+        cells["size at end"] = size
+        cells["held from earlier %"] = earlier
+        for key, value in cells.items():
+            columns.append(f"buffer {name}: {key}")
+            values.append(value)
     return columns, values
 
 
@@ -122,15 +155,22 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
     groups: dict[str, list[str]] = {}
     for column in order:
         family = column.split(" ")[0]
-        key = {"t_err": "t_err", "r_err": "r_err", "FWT": "transfer", "BWT": "transfer"}.get(
-            family, "quality"
-        )
+        key = {
+            "t_err": "t_err",
+            "r_err": "r_err",
+            "FWT": "transfer",
+            "BWT": "transfer",
+            "buffer": "buffer",
+        }.get(family, "quality")
         groups.setdefault(key, []).append(column)
     units = {
         "t_err": "t_err in %",
         "r_err": "r_err in deg/100 m",
         "quality": "AQ, RQ: 1 − mean error / (100 % or 180°); RQ > 0: no forgetting",
         "transfer": "percentage points (t_err) / deg per 100 m (r_err); positive is good",
+        "buffer": "frame index (full at), samples (admitted, evicted during the sequence; size "
+        "at its end), % of the replay draws (from other sequences) and of the samples held "
+        "(from earlier sequences)",
     }
     tables = []
     for key, columns in groups.items():
