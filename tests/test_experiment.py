@@ -19,6 +19,7 @@ from covio.evaluation.continual import TransferMatrix, adaptation_quality, reten
 from covio.evaluation.tables import SeedTable
 from covio.models.bundle import ModelConfig, Networks
 from covio.models.checkpoint import save_checkpoint
+from covio.provenance import file_sha256
 from covio.runs.experiment import builtin_specs, load_experiments, load_spec, run_experiment
 from covio.runs.experiment.spec import ExperimentSpec
 from helpers.images import assert_figure_png
@@ -135,7 +136,23 @@ def test_tables_are_the_numbers_of_the_jobs_files(finished: Finished) -> None:
     for r, variant in enumerate(["only-source", "covio"]):
         cells = [f"{m:.2f} ± {d:.2f}" for m, d in zip(mean[r], std[r], strict=True)]
         assert markdown[4 + r] == f"| {variant} | " + " | ".join(cells) + " |"
-    assert len(markdown) == 4 + 2
+    assert len(markdown) == 4 + 2 + 2  # and the provenance line after an empty one
+    assert markdown[-1].startswith("Made by model ") and "on " in markdown[-1]
+    # Every table names what made it: the model's hash (computed here from its files), the
+    # commit, the machine and the jobs' dates, gathered from the jobs' done.json.
+    made_by = written["provenance"]
+    path = Path(spec.checkpoint)
+    expected = (
+        {str(p.relative_to(path)): file_sha256(p) for p in sorted(path.rglob("*")) if p.is_file()}
+        if path.is_dir()
+        else file_sha256(path)
+    )
+    assert [m["sha256"] for m in made_by["models"]] == [expected]
+    assert made_by["jobs_without_provenance"] == 0 and len(made_by["dates"]) == 2
+    assert made_by["commits"] and made_by["machines"]
+    done = json.loads((jobs / "covio__s0" / "done.json").read_text())
+    assert done["provenance"]["model"]["sha256"] == expected
+    assert made_by["dates"][0] <= done["provenance"]["date"] <= made_by["dates"][1]
     # The bar chart: 5.3x3.2 in at 100 dpi for three columns, a bar series per variant.
     assert_figure_png(out / "tables" / "tiny_t_err.png", (530, 320), series=2, min_pixels=100)
     page = (out / "report.html").read_text()

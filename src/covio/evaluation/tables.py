@@ -23,7 +23,29 @@ import numpy as np
 from covio.evaluation.errors import EvaluationError
 from covio.io import atomic_write_bytes, atomic_write_text
 
-__all__ = ["SeedTable", "experiment_page"]
+__all__ = ["SeedTable", "experiment_page", "provenance_line"]
+
+
+def provenance_line(record: dict[str, Any]) -> str:
+    """One line naming the model (file and SHA-256), the commits, the machines and the dates of
+    an experiment's provenance record (see :func:`covio.runs.experiment.collect_tables`)."""
+    models = record.get("models") or []
+    model = ", ".join(
+        f"{m.get('file') or m.get('folder')} (sha256 {m.get('sha256')})" for m in models
+    )
+    commits = ", ".join(
+        f"{c['commit']}{' (uncommitted changes)' if c.get('dirty') else ''}"
+        for c in record.get("commits") or []
+    )
+    machines = ", ".join(record.get("machines") or [])
+    dates = record.get("dates") or []
+    span = " to ".join(dict.fromkeys([dates[0], dates[-1]])) if dates else "unknown"
+    text = (
+        f"Made by model {model or 'unknown'}; commit {commits or 'unknown'}; "
+        f"on {machines or 'unknown'}; {span}"
+    )
+    missing = record.get("jobs_without_provenance", 0)
+    return text + (f"; {missing} job(s) ran before provenance was recorded" if missing else "")
 
 
 @dataclass(frozen=True, eq=False)
@@ -38,6 +60,9 @@ class SeedTable:
         values: ``(len(seeds), len(rows), len(columns))`` float64, NaN where missing.
         units: one line on the units (e.g. ``t_err in %, r_err in deg/100 m``).
         lower_is_better: per column, for the reader (``None``: neither).
+        provenance: where the numbers came from (an experiment's: the model file's hash, the
+            commits, machines and dates of its jobs; :func:`covio.provenance.provenance`),
+            written into the JSON and as the Markdown's last line; ``None``: not known.
     """
 
     name: str
@@ -48,6 +73,7 @@ class SeedTable:
     values: np.ndarray
     units: str = ""
     lower_is_better: tuple[bool | None, ...] | None = None
+    provenance: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         values = np.asarray(self.values, dtype=np.float64)
@@ -99,6 +125,8 @@ class SeedTable:
         for r, row in enumerate(self.rows):
             cells = [self.cell_text(r, c) for c in range(len(self.columns))]
             lines.append(f"| {row} | " + " | ".join(cells) + " |")
+        if self.provenance is not None:
+            lines += ["", provenance_line(self.provenance)]
         return "\n".join(lines) + "\n"
 
     def to_dict(self) -> dict[str, object]:
@@ -117,6 +145,7 @@ class SeedTable:
             "counts": self.counts.astype(int).tolist(),
             "values": [plain(v) for v in self.values],
             "lower_is_better": None if self.lower_is_better is None else list(self.lower_is_better),
+            **({} if self.provenance is None else {"provenance": self.provenance}),
         }
 
     @classmethod
@@ -138,6 +167,7 @@ class SeedTable:
             values=values,
             units=str(data.get("units", "")),
             lower_is_better=None if better is None else tuple(better),
+            provenance=data.get("provenance"),
         )
 
     def figure_png(self) -> bytes:

@@ -13,12 +13,12 @@ import numpy as np
 
 from covio.evaluation.continual import TransferMatrix, adaptation_quality, retention_quality
 from covio.evaluation.rundir import read_json_object
-from covio.evaluation.tables import SeedTable, experiment_page
+from covio.evaluation.tables import SeedTable, experiment_page, provenance_line
 from covio.io import atomic_write_text
-from covio.runs.experiment.layout import job_dir, job_done
+from covio.runs.experiment.layout import DONE_FILE, job_dir, job_done
 from covio.runs.experiment.spec import ExperimentSpec, SpecError
 
-__all__ = ["collect_tables", "sequence_labels"]
+__all__ = ["collect_tables", "experiment_provenance", "sequence_labels"]
 
 
 def _metrics(folder: Path) -> dict[str, Any]:
@@ -133,6 +133,46 @@ def _transfer_cells(spec: ExperimentSpec, directory: Path) -> tuple[list[str], l
     return columns, values
 
 
+def experiment_provenance(spec: ExperimentSpec, out: Path) -> dict[str, Any]:
+    """What made an experiment's numbers, from its jobs' ``done.json``: the distinct models
+    (file and SHA-256), commits (with their ``dirty`` flag), machines (CPU model, AMX or not,
+    host), the first and last job's dates, and how many jobs finished before covio recorded
+    it."""
+    models: dict[str, dict[str, Any]] = {}
+    commits: dict[str, dict[str, Any]] = {}
+    machines: list[str] = []
+    dates: list[str] = []
+    missing = 0
+    for job in spec.jobs():
+        record = read_json_object(job_dir(out, job) / DONE_FILE).get("provenance")
+        if not isinstance(record, dict):
+            missing += 1
+            continue
+        model = record.get("model")
+        if isinstance(model, dict):
+            key = json.dumps(model.get("sha256"), sort_keys=True)
+            models.setdefault(key, {k: model.get(k) for k in ("file", "folder", "sha256")})
+        code = record.get("code") or {}
+        commit = f"{code.get('commit')}|{code.get('dirty')}"
+        commits.setdefault(commit, {"commit": code.get("commit"), "dirty": code.get("dirty")})
+        machine = record.get("machine") or {}
+        text = (
+            f"{machine.get('model')} ({machine.get('logical_cpus')} CPUs, "
+            f"AMX-BF16 {'yes' if machine.get('amx_bf16') else 'no'}, host {machine.get('host')})"
+        )
+        if text not in machines:
+            machines.append(text)
+        if isinstance(record.get("date"), str):
+            dates.append(record["date"])
+    return {
+        "models": list(models.values()),
+        "commits": list(commits.values()),
+        "machines": machines,
+        "dates": sorted(dates)[:1] + sorted(dates)[-1:] if dates else [],
+        "jobs_without_provenance": missing,
+    }
+
+
 def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
     """Build the tables from the jobs' files (every job must be done) and write them:
     ``tables/<name>.{md,json,png}`` (one per metric family) and ``report.html``."""
@@ -172,6 +212,7 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
         "at its end), % of the replay draws (from other sequences) and of the samples held "
         "(from earlier sequences)",
     }
+    made_by = experiment_provenance(spec, out)
     tables = []
     for key, columns in groups.items():
         table_values = np.full((len(spec.seeds), len(rows), len(columns)), np.nan)
@@ -189,6 +230,7 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
                 seeds=spec.seeds,
                 values=table_values,
                 units=units[key],
+                provenance=made_by,
             )
         )
     for table in tables:
@@ -201,6 +243,7 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
         ("seeds", ", ".join(str(s) for s in spec.seeds)),
         ("segment lengths (m)", ", ".join(f"{x:g}" for x in spec.lengths_m)),
         ("learner", json.dumps(dict(spec.learner))),
+        ("made by", provenance_line(made_by)),
     ]
     atomic_write_text(out / "report.html", experiment_page(spec.name, description, tables))
     return tables

@@ -69,10 +69,22 @@ def run_job(job: Job, out: str | Path, *, progress: bool = False) -> Path:
             extra = {**learner_metrics(final), "frozen_after_all": True}  # the final model's
             metrics = sequence_metrics(record, job.lengths_m, extra)
             write_sequence_folder(directory / "after", folder.name, record, metrics)
-    atomic_write_text(directory / DONE_FILE, json.dumps(job.to_dict(), indent=2) + "\n")
+    done = {**job.to_dict(), "provenance": _provenance(job.checkpoint)}
+    atomic_write_text(directory / DONE_FILE, json.dumps(done, indent=2) + "\n")
     if job.kind != "transfer":
         _drop_resume_state(directory, folders)
     return directory
+
+
+def _provenance(checkpoint: str) -> dict[str, Any]:
+    """:func:`covio.provenance.provenance` of the job's model (without the model where the
+    checkpoint is not a file or folder that can be hashed)."""
+    from covio.provenance import provenance
+
+    try:
+        return provenance(checkpoint)
+    except OSError:
+        return provenance()
 
 
 def _drop_resume_state(directory: Path, folders: Sequence[Path]) -> None:
