@@ -1,0 +1,137 @@
+"""Apply the rule of ``benchmarks/results/retention/RULE.md`` to finished experiments.
+
+``select``: the selection experiment (``select.yaml``, seeds 0 and 1) → the winner among the
+candidates (retention ratio: night_city after all ÷ only-source's night_city, mean over the
+seeds; eligible only with online t_err ≤ 1.25 × no-replay's on each domain, in the mean).
+``confirm``: the held-out experiment (``confirm.yaml``, seeds 2–6) → whether the winner becomes
+the default, and issue 25's targets read off the same tables. Each writes its verdict with every
+number it used and the tables' provenance (model sha256, commits, machines, dates).
+
+    .venv/bin/python benchmarks/judge_retention.py select OUT_SELECT --out verdict.json
+    .venv/bin/python benchmarks/judge_retention.py confirm OUT_CONFIRM --winner NAME --out v.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+PAPER, ONLY, NO_REPLAY = "covio", "only-source", "no-replay"
+FIRST, SECOND = "night_city", "forest_road"
+ONLINE_FACTOR = 1.25  # online t_err at most this × no-replay's, on each domain
+
+
+def _table(folder: Path, family: str) -> dict[str, Any]:
+    (path,) = sorted((folder / "tables").glob(f"*_{family}.json"))
+    return json.loads(path.read_text())
+
+
+def _values(table: dict[str, Any], row: str, column: str) -> np.ndarray:
+    """The per-seed values of one cell (NaN where missing)."""
+    r, c = table["rows"].index(row), table["columns"].index(column)
+    return np.array([np.nan if s[r][c] is None else s[r][c] for s in table["values"]], float)
+
+
+def _after(table: dict[str, Any], row: str) -> np.ndarray:
+    return _values(table, row, f"t_err {FIRST} (after all)")
+
+
+def _online(table: dict[str, Any], row: str, domain: str) -> float:
+    return float(np.mean(_values(table, row, f"t_err {domain} (online)")))
+
+
+def _online_ok(table: dict[str, Any], row: str) -> dict[str, Any]:
+    checks = {
+        d: {"t_err": _online(table, row, d), "no_replay": _online(table, NO_REPLAY, d)}
+        for d in (FIRST, SECOND)
+    }
+    ok = all(v["t_err"] <= ONLINE_FACTOR * v["no_replay"] for v in checks.values())
+    return {"pass": bool(ok), "mean_online_t_err": checks}
+
+
+def select(t_err: dict[str, Any]) -> dict[str, Any]:
+    """The selection step of the rule on the ``t_err`` table of ``select.yaml``."""
+    only = _after(t_err, ONLY)  # only-source learns nothing: after all = online
+    candidates = [r for r in t_err["rows"] if r not in (ONLY, NO_REPLAY)]
+    scores: dict[str, Any] = {}
+    for row in candidates:
+        ratios = _after(t_err, row) / only
+        scores[row] = {
+            "retention_ratios": ratios.tolist(),
+            "score": float(np.mean(ratios)),
+            "online": _online_ok(t_err, row),
+        }
+    eligible = [r for r in candidates if scores[r]["online"]["pass"]]
+    winner = min(eligible, key=lambda r: scores[r]["score"]) if eligible else None
+    beats_paper = (
+        winner is not None and winner != PAPER and scores[winner]["score"] < scores[PAPER]["score"]
+    )
+    return {
+        "winner": winner,
+        "to_confirm": bool(beats_paper),
+        "eligible": eligible,
+        "scores": scores,
+        "only_source_first_t_err": only.tolist(),
+    }
+
+
+def confirm(t_err: dict[str, Any], quality: dict[str, Any], winner: str) -> dict[str, Any]:
+    """The confirmation step and issue 25's targets on the held-out tables."""
+    only = _after(t_err, ONLY)
+    rows = [r for r in (PAPER, winner) if r in t_err["rows"]]
+    report: dict[str, Any] = {}
+    for row in rows:
+        after = _after(t_err, row)
+        rq = _values(quality, row, "RQ_trans")
+        report[row] = {
+            "after_all_first": after.tolist(),
+            "mean_after_all_first": float(np.mean(after)),
+            "mean_only_source_first": float(np.mean(only)),
+            "seeds_not_worse_than_only_source": int(np.sum(after <= only)),
+            "seeds": len(after),
+            "RQ_trans": rq.tolist(),
+            "mean_RQ_trans": float(np.mean(rq)),
+            "online": _online_ok(t_err, row),
+        }
+        r = report[row]
+        r["target_retention"] = bool(
+            r["mean_after_all_first"] <= r["mean_only_source_first"]
+            and r["seeds_not_worse_than_only_source"] >= math.ceil(0.8 * r["seeds"])
+            and r["mean_RQ_trans"] >= 0
+        )
+    default = (
+        winner != PAPER
+        and winner in report
+        and report[winner]["mean_after_all_first"] < report[PAPER]["mean_after_all_first"]
+        and report[winner]["online"]["pass"]
+    )
+    return {"winner": winner, "becomes_default": bool(default), "rows": report}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("step", choices=["select", "confirm"])
+    parser.add_argument("experiment", type=Path, help="the experiment's --out folder")
+    parser.add_argument("--winner", help="confirm: the selected variant's name")
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args()
+    t_err = _table(args.experiment, "t_err")
+    if args.step == "select":
+        verdict = select(t_err)
+    else:
+        if not args.winner:
+            parser.error("confirm needs --winner")
+        verdict = confirm(t_err, _table(args.experiment, "quality"), args.winner)
+    verdict = {"step": args.step, **verdict, "provenance": t_err.get("provenance")}
+    args.out.write_text(json.dumps(verdict, indent=2) + "\n")
+    print(json.dumps(verdict, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,113 @@
+"""benchmarks/judge_retention.py: the retention rule (RULE.md) on hand-made tables."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from covio.evaluation.tables import SeedTable
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "judge_retention.py"
+COLUMNS = (
+    "t_err night_city (online)",
+    "t_err forest_road (online)",
+    "t_err night_city (after all)",
+)
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("judge_retention", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _table(rows: dict[str, list[tuple[float, float, float]]], name: str = "t") -> dict:
+    """``rows``: variant → per seed (online first, online second, first after all)."""
+    names = tuple(rows)
+    values = np.array([[rows[r][s] for r in names] for s in range(len(rows[names[0]]))])
+    table = SeedTable(name, name, names, COLUMNS, tuple(range(values.shape[0])), values)
+    return json.loads(json.dumps(table.to_dict()))
+
+
+SELECT = {
+    "only-source": [(5.0, 6.0, 5.0), (10.0, 8.0, 10.0)],
+    "no-replay": [(1.0, 1.0, 40.0), (1.0, 1.0, 30.0)],
+    "covio": [(1.0, 1.2, 25.0), (1.2, 1.2, 10.0)],  # ratios 5, 1: score 3
+    "covio centred": [(1.1, 1.2, 10.0), (1.2, 1.2, 10.0)],  # 2, 1: 1.5
+    "covio decay": [(2.0, 1.2, 5.0), (2.0, 1.2, 5.0)],  # 1, 0.5: 0.75 but online 2 > 1.25
+}
+
+
+def test_select_takes_the_lowest_eligible_score() -> None:
+    verdict = _module().select(_table(SELECT))
+    assert verdict["scores"]["covio"]["score"] == pytest.approx(3.0)
+    assert verdict["scores"]["covio centred"]["score"] == pytest.approx(1.5)
+    assert verdict["scores"]["covio decay"]["score"] == pytest.approx(0.75)
+    assert verdict["scores"]["covio decay"]["online"]["pass"] is False  # 2.0 > 1.25 × 1.0
+    assert verdict["eligible"] == ["covio", "covio centred"]
+    assert verdict["winner"] == "covio centred" and verdict["to_confirm"] is True
+
+
+def test_select_keeps_the_paper_when_it_wins() -> None:
+    rows = {k: v for k, v in SELECT.items() if k != "covio centred"}
+    verdict = _module().select(_table(rows))
+    assert verdict["winner"] == "covio" and verdict["to_confirm"] is False
+
+
+def _confirm_tables(after: list[float], rq: list[float]) -> tuple[dict, dict]:
+    seeds = len(after)
+    t_err = _table(
+        {
+            "only-source": [(5.0, 5.0, 5.0)] * seeds,
+            "no-replay": [(1.0, 1.0, 30.0)] * seeds,
+            "covio": [(1.0, 1.2, 20.0)] * seeds,
+            "win": [(1.1, 1.2, a) for a in after],
+        }
+    )
+    quality = SeedTable(
+        "q",
+        "q",
+        ("only-source", "no-replay", "covio", "win"),
+        ("RQ_trans",),
+        tuple(range(seeds)),
+        np.array([[[0.0], [-0.2], [-0.1], [r]] for r in rq]),
+    )
+    return t_err, json.loads(json.dumps(quality.to_dict()))
+
+
+def test_confirm_the_targets_by_hand() -> None:
+    judge = _module()
+    # Four of five seeds at or below only-source's 5 %, mean 4.6 ≤ 5, RQ ≥ 0: target met.
+    t_err, quality = _confirm_tables([4.0, 5.0, 3.0, 4.0, 7.0], [0.01, 0.0, 0.02, 0.01, -0.02])
+    verdict = judge.confirm(t_err, quality, "win")
+    win = verdict["rows"]["win"]
+    assert win["seeds_not_worse_than_only_source"] == 4 and win["target_retention"] is True
+    assert verdict["becomes_default"] is True  # 4.6 < covio's 20 and online within 1.25×
+    assert verdict["rows"]["covio"]["target_retention"] is False
+    # Three of five seeds: not enough, though the mean (4.8) is below only-source's.
+    t_err, quality = _confirm_tables([4.0, 5.0, 3.0, 6.0, 6.0], [0.01] * 5)
+    assert judge.confirm(t_err, quality, "win")["rows"]["win"]["target_retention"] is False
+
+
+def test_the_script_writes_the_verdict_with_the_tables_provenance(tmp_path: Path) -> None:
+    table = _table(SELECT, "retention-select_t_err")
+    table["provenance"] = {"models": [{"file": "m.covz", "sha256": "ab"}], "dates": ["d"]}
+    (tmp_path / "exp" / "tables").mkdir(parents=True)
+    (tmp_path / "exp" / "tables" / "retention-select_t_err.json").write_text(json.dumps(table))
+    out = tmp_path / "verdict.json"
+    subprocess.run(
+        [sys.executable, str(SCRIPT), "select", str(tmp_path / "exp"), "--out", str(out)],
+        check=True,
+        capture_output=True,
+    )
+    verdict = json.loads(out.read_text())
+    assert verdict["step"] == "select" and verdict["winner"] == "covio centred"
+    assert verdict["provenance"]["models"][0]["sha256"] == "ab"
