@@ -175,3 +175,6 @@ def test_cli_reference_generator_lists_every_command() -> None:
     for heading in ("## `covio adapt`", "## `covio data info`", "## `covio export onnx`"):
         assert heading in text
     assert text.count("```text") == text.count("## `covio")
+    # The reference is the parsers' word: regenerate it (docs/make_cli_reference.py) after
+    # changing an option.
+    assert text == (ROOT / "docs" / "cli.md").read_text(), "docs/cli.md is stale"
