@@ -211,6 +211,45 @@ def test_the_buffer_table_follows_the_jobs_logs(finished: Finished) -> None:
     assert np.all(np.isnan(only[:, index["buffer forest_road: replay from others %"]]))
 
 
+@pytest.mark.heavy
+def test_the_scale_table_is_the_path_length_ratio_of_the_trajectory_files(
+    finished: Finished,
+) -> None:
+    table = next(t for t in finished.tables if t.name == "tiny_scale")
+    assert table.columns == (
+        "scale forest_road (online)",
+        "scale snowy_road (online)",
+        "scale forest_road (after all)",
+    )
+    for s, seed in enumerate(finished.spec.seeds):
+        job = finished.out / "jobs" / f"covio__s{seed}"
+        folders = [
+            job / f"00_forest_road_s{1 + 100 * seed}",
+            job / f"01_snowy_road_s{2 + 100 * seed}",
+            job / "after" / f"00_forest_road_s{1 + 100 * seed}",
+        ]
+        for c, folder in enumerate(folders):
+            positions = [
+                np.loadtxt(folder / name).reshape(-1, 3, 4)[:, :, 3]
+                for name in ("trajectory_kitti.txt", "gt_kitti.txt")
+            ]
+            est, true = (np.linalg.norm(np.diff(p, axis=0), axis=1).sum() for p in positions)
+            assert table.values[s, 1, c] == pytest.approx(est / true, rel=1e-6)
+            assert _metrics(folder)["scale_ratio"] == pytest.approx(est / true, rel=1e-6)
+
+
+def test_scale_ratio_by_hand() -> None:
+    from covio.runs.record import scale_ratio
+
+    gt = np.tile(np.eye(4), (4, 1, 1))
+    gt[:, 0, 3] = [0.0, 1.0, 2.0, 3.0]  # 3 m along x
+    estimate = gt.copy()
+    estimate[:, 0, 3] = 0.0
+    estimate[:, 2, 3] = [0.0, 2.0, 4.0, 6.0]  # 6 m along z: twice as long, any direction
+    assert scale_ratio(estimate, gt) == pytest.approx(2.0)
+    assert scale_ratio(estimate, np.tile(np.eye(4), (4, 1, 1))) is None
+
+
 def test_buffer_over_a_sequence_by_hand() -> None:
     from covio.runs.adapt import buffer_over_sequence
     from covio.runs.record import SequenceRecord

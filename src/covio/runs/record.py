@@ -35,7 +35,7 @@ from covio.evaluation.rundir import write_run_sequence
 from covio.evaluation.trajectory import Trajectory
 from covio.io import atomic_write_bytes
 
-__all__ = ["SequenceRecord", "sequence_metrics", "write_sequence_folder"]
+__all__ = ["SequenceRecord", "scale_ratio", "sequence_metrics", "write_sequence_folder"]
 
 _FORMAT = 1
 
@@ -207,7 +207,8 @@ def sequence_metrics(
     """The numbers of one sequence (``metrics.json``): frames, timing, latency percentiles,
     the learner's counts where its log has them, and the evaluation against the ground truth
     (``t_err_percent``, ``r_err_deg_per_100m``, ``segments``, ``ate_m``, ``rpe_trans_m``, ...;
-    absent without ground truth). ``extra`` is added last (it wins)."""
+    absent without ground truth; ``scale_ratio``: :func:`scale_ratio`). ``extra`` is added
+    last (it wins)."""
     columns = record.log_columns()
     frames = len(record)
     metrics: dict[str, Any] = {
@@ -245,8 +246,22 @@ def sequence_metrics(
                 metrics["kitti_note"] = summary["kitti_note"]
             for key in ("path_length_m", "ate_m", "rpe_trans_m", "rpe_rot_deg"):
                 metrics[key] = summary[key]
+        estimate, gt = record.trajectories()
+        assert gt is not None
+        metrics["scale_ratio"] = scale_ratio(estimate.poses, gt.poses)
     metrics.update(extra or {})
     return metrics
+
+
+def scale_ratio(estimate: np.ndarray, gt: np.ndarray) -> float | None:
+    """The estimated path's length over the true one's (``(N, 4, 4)`` poses each, frame by
+    frame): 1 is the right scale; ``None`` where the true path has no length."""
+
+    def length(poses: np.ndarray) -> float:
+        return float(np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1).sum())
+
+    true = length(gt)
+    return length(estimate) / true if true > 0 else None
 
 
 def write_sequence_folder(

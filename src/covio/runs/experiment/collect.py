@@ -34,6 +34,22 @@ def _sequence_folders(directory: Path) -> list[Path]:
     return sorted(p for p in directory.iterdir() if p.is_dir() and re.match(r"\d\d_", p.name))
 
 
+def _scale(folder: Path) -> float:
+    """:func:`covio.runs.record.scale_ratio` of a sequence folder's ``metrics.json``, else of
+    its trajectory files (runs written before the metric); NaN without a ground truth."""
+    from covio.evaluation.formats import read_kitti
+    from covio.runs.record import scale_ratio
+
+    value = _metrics(folder).get("scale_ratio")
+    if isinstance(value, (int, float)):
+        return float(value)
+    estimate, gt = folder / "trajectory_kitti.txt", folder / "gt_kitti.txt"
+    if not (estimate.is_file() and gt.is_file()):
+        return float("nan")
+    ratio = scale_ratio(read_kitti(estimate).poses, read_kitti(gt).poses)
+    return float("nan") if ratio is None else ratio
+
+
 def sequence_labels(spec: ExperimentSpec) -> list[str]:
     """Column labels of the spec's sequences, the same for every seed: the domain of a
     ``synth:`` spec, the folder name of a path (numbered where they repeat)."""
@@ -68,6 +84,12 @@ def _continual_cells(spec: ExperimentSpec, directory: Path) -> tuple[list[str], 
         for name, metrics in zip(names, after, strict=False):
             columns.append(f"{unit} {name} (after all)")
             values.append(_number(metrics, key))
+    online_folders = _sequence_folders(directory)
+    after_folders = _sequence_folders(after_dir) if after_dir.is_dir() else []
+    for label, folders in (("online", online_folders), ("after all", after_folders)):
+        for name, folder in zip(names, folders, strict=False):
+            columns.append(f"scale {name} ({label})")
+            values.append(_scale(folder))
     t_online = [_number(m, "t_err_percent") for m in online]
     r_online = [_number(m, "r_err_deg_per_100m") for m in online]
     aq = (float("nan"), float("nan"))
@@ -201,6 +223,7 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
             "FWT": "transfer",
             "BWT": "transfer",
             "buffer": "buffer",
+            "scale": "scale",
         }.get(family, "quality")
         groups.setdefault(key, []).append(column)
     units = {
@@ -208,6 +231,7 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
         "r_err": "r_err in deg/100 m",
         "quality": "AQ, RQ: 1 − mean error / (100 % or 180°); RQ > 0: no forgetting",
         "transfer": "percentage points (t_err) / deg per 100 m (r_err); positive is good",
+        "scale": "the estimated path's length over the true one's (1: the right scale)",
         "buffer": "frame index (full at), samples (admitted, evicted during the sequence; size "
         "at its end), % of the replay draws (from other sequences) and of the samples held "
         "(from earlier sequences)",
