@@ -17,4 +17,3 @@ variants:
   - {name: covio, mode: covio}
   - {name: covio centred, learner: {replay: {similarity_rule: centred}}}
   - {name: covio decay 1e-3, learner: {source_decay: 0.001}}
-  - {name: covio centred decay 1e-3, learner: {source_decay: 0.001, replay: {similarity_rule: centred}}}
