@@ -133,3 +133,48 @@ def test_the_cli_passes_the_source_decay() -> None:
     assert learner_config(build_parser().parse_args(argv)).source_decay == 0.0
     args = build_parser().parse_args([*argv, "--source-decay", "0.001"])
     assert learner_config(args).source_decay == 0.001
+
+
+# ------------------------------------------------------------ the current triplet's loss share
+def test_sample_weights_by_hand() -> None:
+    from covio.online.cycles import sample_weights
+
+    assert sample_weights(3, None).tolist() == pytest.approx([1 / 3] * 3)
+    assert sample_weights(3, 0.5).tolist() == pytest.approx([0.5, 0.25, 0.25])
+    assert sample_weights(2, 0.8).tolist() == pytest.approx([0.8, 0.2])
+    assert sample_weights(1, 0.5).tolist() == [1.0]  # no replay: the whole loss
+    for value in (0.0, 1.5, -0.2, True):
+        with pytest.raises(ValueError, match="current_weight"):
+            OnlineConfig(current_weight=value)
+
+
+def test_the_learner_weights_the_current_triplet_as_configured(
+    networks, frames, monkeypatch
+) -> None:
+    import covio.online
+
+    seen: list[list[float]] = []
+    original = covio.online.self_supervised_loss
+
+    def spy(*args, sample_weights=None, **kwargs):
+        seen.append(sample_weights.tolist())
+        return original(*args, sample_weights=sample_weights, **kwargs)
+
+    monkeypatch.setattr(covio.online, "self_supervised_loss", spy)
+    config = OnlineConfig(update_cycles=1, current_weight=0.6, replay=ReplayConfig(threshold=1.01))
+    learner = Learner(copy.deepcopy(networks), config)
+    learner.begin_sequence("test")
+    for i, frame in enumerate(frames):
+        learner.step(frame, i)
+    # Frame 2: no replay sample yet (the whole loss on the current triplet); frame 3: one
+    # (0.6 / 0.4); from frame 4 on two (0.6 / 0.2 / 0.2).
+    assert seen[0] == pytest.approx([1.0])
+    assert seen[1] == pytest.approx([0.6, 0.4])
+    assert all(w == pytest.approx([0.6, 0.2, 0.2]) for w in seen[2:]) and len(seen) == 5
+
+
+def test_the_cli_passes_the_current_weight() -> None:
+    argv = ["adapt", "synth:sunny_city", "--checkpoint", "shipped", "--out", "x"]
+    assert learner_config(build_parser().parse_args(argv)).current_weight is None
+    args = build_parser().parse_args([*argv, "--current-weight", "0.5"])
+    assert learner_config(args).current_weight == 0.5

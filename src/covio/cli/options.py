@@ -715,6 +715,14 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         help="after every update each decoder weight moves this fraction of the way back to "
         "the source model's (consolidation against forgetting; default 0: the paper's)",
     )
+    g.add_argument(
+        "--current-weight",
+        type=float,
+        default=d.current_weight,
+        metavar="W",
+        help="the current triplet's share of the batch's loss, the replay samples sharing the "
+        "rest (default: 1/b each, the paper's)",
+    )
     g.add_argument("--seed", type=int, default=d.seed)
     add_lengths_option(g, default_help="100 200 ... 800")
 
@@ -788,6 +796,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             train_height=args.train_height,
             train_width=args.train_width,
             source_decay=args.source_decay,
+            current_weight=args.current_weight,
         )
 
 

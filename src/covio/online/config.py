@@ -93,6 +93,10 @@ class OnlineConfig:
             ``learning_rate / source_decay`` from its source value, and what an update taught
             fades with a half-life of ``ln 2 / source_decay`` steps (``1e-3``: about 690
             steps, 140 kept frames at ``c = 5``).
+        current_weight: beyond the paper: the current triplet's share of the batch's loss, the
+            replay samples sharing the rest equally (``0.5`` with ``b = 3``: the current triplet
+            1/2, each replay sample 1/4); ``None`` (default): every sample ``1/b``, the
+            paper's. A batch without replay samples gives the current triplet the whole loss.
     """
 
     adapt: bool = True
@@ -116,8 +120,14 @@ class OnlineConfig:
     train_height: int | None = None
     train_width: int | None = None
     source_decay: float = 0.0
+    current_weight: float | None = None
 
     def __post_init__(self) -> None:
+        if self.current_weight is not None:
+            w = self.current_weight
+            if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 < w <= 1.0:
+                raise ValueError(f"current_weight must be in (0, 1] or None, got {w!r}")
+            object.__setattr__(self, "current_weight", float(w))
         if not (isinstance(self.source_decay, (int, float)) and 0.0 <= self.source_decay < 1.0):
             raise ValueError(f"source_decay must be in [0, 1), got {self.source_decay!r}")
         object.__setattr__(self, "source_decay", float(self.source_decay))

@@ -36,7 +36,7 @@ from covio.models.bundle import Networks
 from covio.online.config import OnlineConfig
 from covio.online.result import StepResult
 
-__all__ = ["UpdateCycles", "pose_to_matrix", "predict_pose"]
+__all__ = ["UpdateCycles", "pose_to_matrix", "predict_pose", "sample_weights"]
 
 # ``forward(rows)``: the networks' disparities, axis-angle ``(k, 2, 3)`` and translation
 # ``(k, 2, 3)`` of the batch's samples ``rows`` (k of them).
@@ -57,6 +57,16 @@ def predict_pose(
     with autocast(config.precision, device):
         axis_angle, translation = nets.pose(earlier[None], later[None])
     return pose_to_matrix(axis_angle[0], translation[0])
+
+
+def sample_weights(b: int, current_weight: float | None) -> Tensor:
+    """``(b,)`` the loss weights of a batch's samples, row 0 the current triplet: ``1/b`` each
+    (``current_weight=None``, the paper's), else ``current_weight`` for row 0 and the rest
+    shared equally by the replay samples (all of it to row 0 when ``b = 1``)."""
+    if current_weight is None or b == 1:
+        return torch.full((b,), 1.0 / b, dtype=torch.float64)
+    rest = (1.0 - current_weight) / (b - 1)
+    return torch.tensor([current_weight] + [rest] * (b - 1), dtype=torch.float64)
 
 
 def _loss_function() -> Any:
@@ -252,7 +262,9 @@ class UpdateCycles:
         pose = np.full((4, 4), np.nan)
         b = batch.batch_size
         chunks = chunks or [slice(0, b)]
-        weights = torch.full((b,), 1.0 / b, dtype=batch.images.dtype, device=batch.images.device)
+        weights = sample_weights(b, self.config.current_weight).to(
+            dtype=batch.images.dtype, device=batch.images.device
+        )
         for cycle in range(self.config.update_cycles):
             self.optimizer.zero_grad(set_to_none=True)
             total_value, finite = 0.0, True
