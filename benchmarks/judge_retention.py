@@ -7,7 +7,7 @@ seeds; eligible only with online t_err ≤ 1.25 × no-replay's on each domain, i
 the default, and issue 25's targets read off the same tables. Each writes its verdict with every
 number it used and the tables' provenance (model sha256, commits, machines, dates).
 
-    .venv/bin/python benchmarks/judge_retention.py select OUT_SELECT --out verdict.json
+    .venv/bin/python benchmarks/judge_retention.py select OUT_SELECT [OUT_ROUND2 ...] --out v.json
     .venv/bin/python benchmarks/judge_retention.py confirm OUT_CONFIRM --winner NAME --out v.json
 """
 
@@ -29,6 +29,28 @@ ONLINE_FACTOR = 1.25  # online t_err at most this × no-replay's, on each domain
 def _table(folder: Path, family: str) -> dict[str, Any]:
     (path,) = sorted((folder / "tables").glob(f"*_{family}.json"))
     return json.loads(path.read_text())
+
+
+def merge(tables: list[dict[str, Any]]) -> dict[str, Any]:
+    """One table of several experiments' tables on the same drives and seeds: the first one's
+    rows, then each later one's rows not yet present (their shared rows, e.g. only-source,
+    must agree)."""
+    merged = json.loads(json.dumps(tables[0]))
+    for table in tables[1:]:
+        if table["seeds"] != merged["seeds"] or table["columns"] != merged["columns"]:
+            raise ValueError("tables of different seeds or columns cannot be merged")
+        for r, row in enumerate(table["rows"]):
+            values = [seed[r] for seed in table["values"]]
+            if row in merged["rows"]:
+                k = merged["rows"].index(row)
+                if [seed[k] for seed in merged["values"]] != values:
+                    raise ValueError(f"row {row!r} differs between the tables")
+                continue
+            merged["rows"].append(row)
+            for seed, value in zip(merged["values"], values, strict=True):
+                seed.append(value)
+    merged["provenance"] = [t.get("provenance") for t in tables]
+    return merged
 
 
 def _values(table: dict[str, Any], row: str, column: str) -> np.ndarray:
@@ -116,17 +138,24 @@ def confirm(t_err: dict[str, Any], quality: dict[str, Any], winner: str) -> dict
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("step", choices=["select", "confirm"])
-    parser.add_argument("experiment", type=Path, help="the experiment's --out folder")
+    parser.add_argument(
+        "experiment",
+        type=Path,
+        nargs="+",
+        help="the experiment's --out folder (select: "
+        "several rounds on the same drives and seeds, merged)",
+    )
     parser.add_argument("--winner", help="confirm: the selected variant's name")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
-    t_err = _table(args.experiment, "t_err")
+    t_err = merge([_table(folder, "t_err") for folder in args.experiment])
     if args.step == "select":
         verdict = select(t_err)
     else:
         if not args.winner:
             parser.error("confirm needs --winner")
-        verdict = confirm(t_err, _table(args.experiment, "quality"), args.winner)
+        quality = merge([_table(folder, "quality") for folder in args.experiment])
+        verdict = confirm(t_err, quality, args.winner)
     verdict = {"step": args.step, **verdict, "provenance": t_err.get("provenance")}
     args.out.write_text(json.dumps(verdict, indent=2) + "\n")
     print(json.dumps(verdict, indent=2))

@@ -110,4 +110,16 @@ def test_the_script_writes_the_verdict_with_the_tables_provenance(tmp_path: Path
     )
     verdict = json.loads(out.read_text())
     assert verdict["step"] == "select" and verdict["winner"] == "covio centred"
-    assert verdict["provenance"]["models"][0]["sha256"] == "ab"
+    assert verdict["provenance"][0]["models"][0]["sha256"] == "ab"
+
+
+def test_rounds_merge_by_row_and_shared_rows_must_agree() -> None:
+    judge = _module()
+    first = _table({k: SELECT[k] for k in ("only-source", "no-replay", "covio")})
+    second = _table({k: SELECT[k] for k in ("only-source", "no-replay", "covio centred")})
+    merged = judge.merge([first, second])
+    assert merged["rows"] == ["only-source", "no-replay", "covio", "covio centred"]
+    assert judge.select(merged)["winner"] == "covio centred"
+    changed = _table({**{k: SELECT[k] for k in ("no-replay",)}, "only-source": SELECT["covio"]})
+    with pytest.raises(ValueError, match="differs"):
+        judge.merge([first, changed])
