@@ -271,12 +271,24 @@ class Learner:
     def _predict_pose(self, earlier: Tensor, later: Tensor) -> np.ndarray:
         return predict_pose(self.nets, earlier, later, self.config, self.device)
 
+    def _buffer_key(self, key: str) -> str:
+        """``key`` (``"<sequence>/<frame index>"``), or where the buffer holds it already (the
+        same sequence driven again, e.g. KITTI 06 → 01 → 06) ``key@2``, ``key@3``, ...: the
+        first one the buffer does not hold. Decided by the buffer alone, which is saved, so a
+        resumed run names its samples the same."""
+        if key not in self.buffer:
+            return key
+        n = 2
+        while f"{key}@{n}" in self.buffer:
+            n += 1
+        return f"{key}@{n}"
+
     def _adapt(self, result: StepResult, seconds: dict[str, float]) -> np.ndarray:
         """Buffer update, batch, ``c`` cycles; returns the output pose ``T_t_{t−1}``."""
         cfg = self.config
         t0 = time.perf_counter()
         current = current_batch(self._history, self.device)
-        key = f"{self.sequence_name}/{self._history[1].index}"
+        key = self._buffer_key(f"{self.sequence_name}/{self._history[1].index}")
         result.key = key
         # The current triplet's centre through the frozen depth encoder: the buffer feature,
         # and (optimised path) the batch's first row of encoder features.

@@ -1,6 +1,8 @@
-"""``OnlineConfig.source_decay``: after every optimiser step each learning weight moves a fixed
-fraction of the way back to the source model's (checked against Adam's step computed alone),
-drift stays bounded, the anchors survive a save and load, and the command line passes it."""
+"""What the learner offers against forgetting, beyond the paper: ``source_decay`` (after every
+optimiser step each learning weight moves a fraction back to the source model's; checked
+against Adam's step computed alone, drift bounded, the anchors survive a save and load),
+``current_weight`` (the current triplet's share of the loss), and the buffer keys of a
+sequence driven again (KITTI 06 → 01 → 06)."""
 
 from __future__ import annotations
 
@@ -178,3 +180,19 @@ def test_the_cli_passes_the_current_weight() -> None:
     assert learner_config(build_parser().parse_args(argv)).current_weight is None
     args = build_parser().parse_args([*argv, "--current-weight", "0.5"])
     assert learner_config(args).current_weight == 0.5
+
+
+# ------------------------------------------------------------ the same sequence driven again
+def test_a_sequence_driven_again_gets_its_own_buffer_keys(networks, frames) -> None:
+    # Every offer admitted (θ above 1): the second pass of the same sequence name offers the
+    # same "<sequence>/<frame>" keys, which the buffer already holds; they become "…@2".
+    config = OnlineConfig(update_cycles=1, replay=ReplayConfig(threshold=1.01))
+    learner = Learner(copy.deepcopy(networks), config)
+    for _ in range(2):
+        learner.begin_sequence("drive")
+        for i, frame in enumerate(frames):
+            learner.step(frame, i)
+    first = [f"drive/{i}" for i in range(1, len(frames) - 1)]
+    assert sorted(learner.buffer.keys()) == sorted(first + [f"{k}@2" for k in first])
+    samples = {s.key: s for s in learner.buffer.samples()}
+    assert samples["drive/1@2"].meta["sequence"] == "drive"
