@@ -4,11 +4,15 @@
 candidates (retention ratio: night_city after all ÷ only-source's night_city, mean over the
 seeds; eligible only with online t_err ≤ 1.25 × no-replay's on each domain, in the mean).
 ``confirm``: the held-out experiment (``confirm.yaml``, seeds 2–6) → whether the winner becomes
-the default, and issue 25's targets read off the same tables. Each writes its verdict with every
-number it used and the tables' provenance (model sha256, commits, machines, dates).
+the default, and issue 25's targets read off the same tables. ``buffer``: the buffer experiment
+(``buffer25.yaml``) → whether the buffer is full within the first domain in every seed, and
+whether the diversity policy retains better than FIFO and reservoir by more than the seeds'
+spread. Each writes its verdict with every number it used and the tables' provenance (model
+sha256, commits, machines, dates).
 
     .venv/bin/python benchmarks/judge_retention.py select OUT_SELECT [OUT_ROUND2 ...] --out v.json
     .venv/bin/python benchmarks/judge_retention.py confirm OUT_CONFIRM --winner NAME --out v.json
+    .venv/bin/python benchmarks/judge_retention.py buffer OUT_BUFFER --out v.json
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ import numpy as np
 PAPER, ONLY, NO_REPLAY = "covio", "only-source", "no-replay"
 FIRST, SECOND = "night_city", "forest_road"
 ONLINE_FACTOR = 1.25  # online t_err at most this × no-replay's, on each domain
+DIVERSITY = "diversity N=25"
+OTHER_POLICIES = ("fifo N=25", "reservoir N=25")
 
 
 def _table(folder: Path, family: str) -> dict[str, Any]:
@@ -135,9 +141,49 @@ def confirm(t_err: dict[str, Any], quality: dict[str, Any], winner: str) -> dict
     return {"winner": winner, "becomes_default": bool(default), "rows": report}
 
 
+def _std(values: np.ndarray) -> float:
+    """The sample standard deviation over the seeds (ddof = 1, as the tables' ± is)."""
+    return float(np.std(values, ddof=1)) if values.size >= 2 else math.nan
+
+
+def buffer(t_err: dict[str, Any], buffers: dict[str, Any]) -> dict[str, Any]:
+    """The buffer part of the rule on ``buffer25.yaml``'s ``t_err`` and ``buffer`` tables:
+    "full within the first domain" is a finite night_city "full at frame" in every seed of every
+    policy; diversity "retains better" when its mean night_city-after-all t_err is below each
+    other policy's by more than the larger of the two standard deviations."""
+    full = {
+        row: _values(buffers, row, f"buffer {FIRST}: full at frame").tolist()
+        for row in (DIVERSITY, *OTHER_POLICIES)
+    }
+    full_ok = all(np.isfinite(v).all() for v in full.values())
+    diversity = _after(t_err, DIVERSITY)
+    against: dict[str, Any] = {}
+    for row in OTHER_POLICIES:
+        other = _after(t_err, row)
+        margin = max(_std(diversity), _std(other))
+        gap = float(np.mean(other) - np.mean(diversity))
+        against[row] = {
+            "after_all_first": other.tolist(),
+            "mean": float(np.mean(other)),
+            "std": _std(other),
+            "gap": gap,
+            "larger_std": margin,
+            "pass": bool(gap > margin),
+        }
+    return {
+        "full_at_frame_first": full,
+        "full_within_first_domain": bool(full_ok),
+        "diversity_after_all_first": diversity.tolist(),
+        "diversity_mean": float(np.mean(diversity)),
+        "diversity_std": _std(diversity),
+        "against": against,
+        "diversity_retains_better": all(v["pass"] for v in against.values()),
+    }
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("step", choices=["select", "confirm"])
+    parser.add_argument("step", choices=["select", "confirm", "buffer"])
     parser.add_argument(
         "experiment",
         type=Path,
@@ -151,6 +197,8 @@ def main() -> int:
     t_err = merge([_table(folder, "t_err") for folder in args.experiment])
     if args.step == "select":
         verdict = select(t_err)
+    elif args.step == "buffer":
+        verdict = buffer(t_err, merge([_table(folder, "buffer") for folder in args.experiment]))
     else:
         if not args.winner:
             parser.error("confirm needs --winner")

@@ -123,3 +123,44 @@ def test_rounds_merge_by_row_and_shared_rows_must_agree() -> None:
     changed = _table({**{k: SELECT[k] for k in ("no-replay",)}, "only-source": SELECT["covio"]})
     with pytest.raises(ValueError, match="differs"):
         judge.merge([first, changed])
+
+
+def _buffer_tables(after: dict[str, list[float]], full: dict[str, list[float | None]]):
+    t_err = _table({row: [(1.0, 1.0, a) for a in values] for row, values in after.items()})
+    rows = tuple(after)
+    seeds = len(next(iter(after.values())))
+    buffers = SeedTable(
+        "b",
+        "b",
+        rows,
+        ("buffer night_city: full at frame",),
+        tuple(range(seeds)),
+        np.array(
+            [[[np.nan if full[r][s] is None else full[r][s]] for r in rows] for s in range(seeds)]
+        ),
+    )
+    return t_err, json.loads(json.dumps(buffers.to_dict()))
+
+
+def test_buffer_rule_by_hand() -> None:
+    judge = _module()
+    full = {
+        "diversity N=25": [30.0, 31.0],
+        "fifo N=25": [26.0, 27.0],
+        "reservoir N=25": [40.0, 41.0],
+    }
+    # diversity 2 ± 1.414 (2 seeds: 1, 3); fifo 6 ± 1.414: gap 4 > 1.414; reservoir 3 ± 0: gap
+    # 1 < 1.414, so diversity does not retain better than both.
+    after = {"diversity N=25": [1.0, 3.0], "fifo N=25": [5.0, 7.0], "reservoir N=25": [3.0, 3.0]}
+    verdict = judge.buffer(*_buffer_tables(after, full))
+    assert verdict["full_within_first_domain"] is True
+    assert verdict["diversity_std"] == pytest.approx(2**0.5)
+    fifo, reservoir = verdict["against"]["fifo N=25"], verdict["against"]["reservoir N=25"]
+    assert fifo["gap"] == pytest.approx(4.0) and fifo["pass"] is True
+    assert reservoir["larger_std"] == pytest.approx(2**0.5) and reservoir["pass"] is False
+    assert verdict["diversity_retains_better"] is False
+    after["reservoir N=25"] = [6.0, 6.0]
+    full["fifo N=25"] = [26.0, None]  # one seed never full: the first condition fails
+    verdict = judge.buffer(*_buffer_tables(after, full))
+    assert verdict["diversity_retains_better"] is True
+    assert verdict["full_within_first_domain"] is False
