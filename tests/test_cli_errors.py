@@ -283,3 +283,34 @@ def test_an_interrupted_command_says_so_in_one_line(tmp_path: Path) -> None:
     _, err = process.communicate(timeout=120)
     assert process.returncode == 130, err
     assert err.strip().splitlines() == ["covio synth: interrupted"], err
+
+
+def test_the_real_time_paths_refuse_the_gyro_loss_and_a_gyro_they_do_not_have(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """--async and the ROS 2 node run PoseNet's predictor: --gyro rotation, not the gyro loss;
+    the node's --gyro rotation needs --gyro-source (checked before rclpy is needed)."""
+    spec = "synth:forest_road:frames=5"
+    err = usage_error(
+        capsys,
+        [
+            "run",
+            spec,
+            "--checkpoint",
+            "shipped",
+            "--async",
+            "--gyro",
+            "loss",
+            "--out",
+            str(tmp_path),
+        ],
+    )
+    assert "--gyro loss" in err and "drop --async" in err
+    err = usage_error(capsys, ["ros2", "node", "--gyro", "loss"])
+    assert "gyro loss" in err
+    err = usage_error(capsys, ["ros2", "node", "--gyro", "rotation"])
+    assert "gyro_source imu" in err
+    err = usage_error(
+        capsys, ["ros2", "node", "--gyro-source", "imu", "--imu-to-base", "0", "0", "0", "2"]
+    )
+    assert "imu_to_base" in err and "unit length" in err

@@ -208,6 +208,80 @@ def test_predictor_swaps_in_published_weights_between_frames(nets: Networks) -> 
     assert np.allclose(first[0].pose, np.eye(4))
 
 
+def _gyro_frames() -> tuple[np.ndarray, list[Frame]]:
+    """Varying speed, a constant gyro rate (camera axes, mostly yaw) at every IMU sample."""
+    omega = np.array([0.01, 0.3, -0.02])  # rad/s, camera axes (mostly yaw)
+    frames = [
+        dataclasses.replace(
+            f,
+            imu=dataclasses.replace(
+                f.imu, angular_velocity_radps=np.tile(omega, (f.imu.timestamps_s.size, 1))
+            ),
+        )
+        for f in _varying_speed(_frames(12), 5.0)
+    ]
+    return omega, frames
+
+
+def test_predictor_with_gyro_rotation_is_the_synchronous_learners_pose(nets: Networks) -> None:
+    """gyro='rotation' in the real-time predictor: the same poses as the synchronous learner's
+    (adapt off), and by hand: each kept pose turns by the gyro integrated since the previous
+    kept frame (a constant rate: exactly ω·Δt) and moves by the IMU distance."""
+    from covio.data.frame import DataError
+    from covio.inertial import so3_exp
+
+    omega, frames = _gyro_frames()
+    copy = Networks(nets.config)
+    copy.load_state_dict(nets.state_dict())
+    predictor = Predictor(copy, min_distance_m=0.6, gyro_rotation=True)
+    got = [predictor.predict(f) for f in frames]
+    learner = Learner(_copy(nets), OnlineConfig(adapt=False, gyro="rotation", min_distance_m=0.6))
+    expected = [learner.step(f) for f in frames]
+    assert [e.kept for e in got] == [r.kept for r in expected]
+    assert 4 <= sum(e.kept for e in got) < len(frames)  # the gate drops some frames
+    for estimate, result in zip(got, expected, strict=True):
+        np.testing.assert_allclose(estimate.T_world_cam, result.T_world_cam, atol=1e-9)
+    kept = [i for i, e in enumerate(got) if e.kept]
+    for a, b in itertools.pairwise(kept[1:]):  # from the second kept pair on (the first: identity)
+        T_b_a = got[b].pose
+        dt = frames[b].timestamp_s - frames[a].timestamp_s
+        np.testing.assert_allclose(T_b_a[:3, :3].T, so3_exp(omega * dt), atol=1e-9)
+        distance = expected[b].distance_m
+        assert distance > 0.6
+        np.testing.assert_allclose(np.linalg.norm(T_b_a[:3, 3]), distance, rtol=1e-9)
+    bare = Predictor(copy, min_distance_m=0.6, gyro_rotation=True)
+    with pytest.raises(DataError, match="angular_velocity_radps"):
+        bare.predict(_frames(1)[0])
+
+
+def test_realtime_odometry_passes_gyro_rotation_to_its_predictor(nets: Networks) -> None:
+    _, frames = _gyro_frames()
+    online = OnlineConfig(adapt=False, gyro="rotation", min_distance_m=0.6)
+    odometry = RealtimeOdometry(_copy(nets), RealtimeConfig(LearnerSettings(online), adapt=False))
+    odometry.start()
+    try:
+        got = [odometry.push_frame(f).T_world_cam for f in frames]
+    finally:
+        odometry.stop()
+    learner = Learner(_copy(nets), online)
+    for T, frame in zip(got, frames, strict=True):
+        np.testing.assert_allclose(T, learner.step(frame).T_world_cam, atol=1e-9)
+
+
+def test_realtime_config_refuses_what_the_predictor_cannot_run() -> None:
+    with pytest.raises(ValueError, match="gyro loss"):
+        RealtimeConfig(learner=LearnerSettings(online=OnlineConfig(gyro="loss", loss=_gyro_loss())))
+    with pytest.raises(ValueError, match="baselines"):
+        RealtimeConfig(learner=LearnerSettings(online=OnlineConfig(baseline="imu", adapt=False)))
+    RealtimeConfig(learner=LearnerSettings(online=OnlineConfig(gyro="rotation")))
+
+
+def _gyro_loss():  # type: ignore[no-untyped-def]
+    from covio.losses import LossConfig
+
+    return LossConfig(rotation_weight=0.5)
+
+
 # ---------------------------------------------------------------------- learner process
 @pytest.mark.slow
 def test_learner_skips_publishes_every_k_survives_crash_and_leaves_no_process(

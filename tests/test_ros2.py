@@ -36,7 +36,7 @@ from covio.ros2.convert import (
     stamp_s,
 )
 from covio.ros2.dds import configure_dds
-from covio.ros2.pairing import ImagePairer, SpeedHistory
+from covio.ros2.pairing import GyroHistory, ImagePairer, SpeedHistory
 
 HAVE_RCLPY = importlib.util.find_spec("rclpy") is not None
 needs_rclpy = pytest.mark.skipif(
@@ -118,6 +118,64 @@ def test_no_speed_at_all_out_of_order_and_queue_overflow_are_named() -> None:
     pairer.add_speed(1.1, 1.0, now_s=0.0)
     assert drops[-1][0] == "speed_out_of_order" and pairer.dropped["speed_out_of_order"] == 1
     assert pairer.pending == 0 and pairer.paired == 2
+
+
+def test_with_a_gyro_the_image_waits_for_both_and_keeps_distance_and_rotation() -> None:
+    """Speed at 20 Hz (v = 2 + t, linear), gyro at 100 Hz (ω constant about the camera's y):
+    the image waits until both streams reach it; its IMU holds the union of the stamps, so the
+    gate's distance (linear between samples: exact for a linear speed) and the integrated
+    rotation (exact for a constant rate) come out as by hand."""
+    from covio.data.frame import Frame
+    from covio.data.gating import imu_distance_m
+    from covio.inertial import imu_rotation, so3_exp
+
+    omega = np.array([0.0, 0.4, 0.0])
+    pairer, drops = _pairer(gyro=GyroHistory())
+    speeds = np.round(np.arange(0.0, 0.2001, 0.05), 6)
+    gyros = np.round(np.arange(0.0, 0.2001, 0.01), 6)
+    for t in speeds[speeds <= 0.1]:
+        pairer.add_speed(float(t), 2.0 + t, now_s=0.0)
+    for t in gyros[gyros <= 0.1]:
+        pairer.add_gyro(float(t), omega, now_s=0.0)
+    (first,) = pairer.add_image(0.1, "a", now_s=0.0)
+    assert pairer.add_image(0.2, "b", now_s=0.0) == []
+    for t in speeds[speeds > 0.1]:
+        assert pairer.add_speed(float(t), 2.0 + t, now_s=0.0) == []  # the gyro is behind
+    ready = []
+    for t in gyros[gyros > 0.1]:
+        ready += pairer.add_gyro(float(t), omega, now_s=0.0)
+    (second,) = ready
+    assert second.payload == "b" and not second.held and drops == []
+    imu = second.imu
+    np.testing.assert_allclose(imu.timestamps_s, np.round(np.arange(0.11, 0.2001, 0.01), 6))
+    np.testing.assert_allclose(imu.speed_mps, 2.0 + imu.timestamps_s)
+    np.testing.assert_allclose(imu.angular_velocity_radps, np.tile(omega, (10, 1)))
+    K = np.eye(3)
+    image = np.zeros((4, 4, 3), np.uint8)
+    a, b = Frame(image, 0.1, K, first.imu), Frame(image, 0.2, K, second.imu)
+    assert imu_distance_m(a, b) == pytest.approx(2.0 * 0.1 + (0.2**2 - 0.1**2) / 2, rel=1e-12)
+    np.testing.assert_allclose(imu_rotation(a, b), so3_exp(omega * 0.1), atol=1e-12)
+
+
+def test_a_gyro_that_stops_or_never_came_drops_by_name() -> None:
+    pairer, drops = _pairer(gyro=GyroHistory(), tolerance_s=0.1, max_wait_s=0.2)
+    pairer.add_speed(1.0, 5.0, now_s=0.0)
+    pairer.add_image(0.9, "no gyro", now_s=0.0)
+    assert pairer.poll(now_s=0.3) == []
+    assert [r for r, _ in drops] == ["gyro_missing"] and "no gyro message yet" in drops[0][1]
+    pairer.add_gyro(0.95, np.zeros(3), now_s=0.3)
+    pairer.add_image(1.0, "near", now_s=0.3)  # the gyro 0.05 s short: held
+    (held,) = pairer.poll(now_s=0.6)
+    assert held.payload == "near" and held.held
+    pairer.add_speed(1.5, 5.0, now_s=0.6)
+    pairer.add_image(1.5, "far", now_s=0.6)  # the speed covers it, the gyro is 0.55 s short
+    assert pairer.poll(now_s=0.9) == []
+    assert drops[-1][0] == "gyro_late" and "0.550 s older" in drops[-1][1]
+    pairer.add_gyro(0.5, np.zeros(3), now_s=1.0)
+    pairer.add_gyro(2.0, np.array([np.nan, 0.0, 0.0]), now_s=1.0)
+    assert pairer.dropped["gyro_out_of_order"] == 2
+    with pytest.raises(RuntimeError, match="no gyro stream"):
+        _pairer()[0].add_gyro(0.0, np.zeros(3), now_s=0.0)
 
 
 def test_speed_history_forgets_old_samples_but_keeps_one_to_hold() -> None:
@@ -435,6 +493,41 @@ def test_node_without_learner_publishes_the_only_source_poses_per_image(
         )
         np.testing.assert_allclose(camera_pose(pose_matrix(pose), DEFAULT_T_BASE_CAM), T, atol=1e-5)
     assert np.linalg.norm(expected[-1][:3, 3]) > 1.0  # it moved: the comparison means something
+
+
+@needs_rclpy
+@pytest.mark.slow
+@pytest.mark.parametrize("source", ["imu", "twist"])
+def test_node_with_the_gyro_publishes_the_gyro_rotation_poses(
+    checkpoint: Path, tmp_path: Path, source: str
+) -> None:
+    """--gyro rotation with the gyro from sensor_msgs/Imu (the player's --imu-out) or from the
+    twist's angular part: the poses of the synchronous learner with gyro='rotation' (adapt
+    off), which differ from PoseNet's own."""
+    from covio.models.checkpoint import load_checkpoint
+    from covio.online import Learner, OnlineConfig
+    from covio.ros2.play import open_play_sequence
+
+    args = ["--checkpoint", str(checkpoint), "--no-learner", "--depth-hz", "0"]
+    args += ["--gyro", "rotation", "--gyro-source", source]
+    got = _session(tmp_path, f"gyro-{source}-int", _domain(), args, FRAMES)
+    assert f"gyro ({source})" in got["log"] or "gyro /imu/data" in got["log"], got["log"]
+    sequence = open_play_sequence(SPEC)
+    frames = [sequence[i] for i in range(len(sequence))]
+    nets = load_checkpoint(checkpoint)
+    gyro = Learner(nets, OnlineConfig(adapt=False, gyro="rotation"))
+    expected = [gyro.step(frame).T_world_cam for frame in frames]
+    plain = Learner(load_checkpoint(checkpoint), OnlineConfig(adapt=False))
+    posenet = [plain.step(frame).T_world_cam for frame in frames]
+    status = json.loads(got["status"])
+    assert status["dropped"] == {} and len(got["odometry"]) == FRAMES, got["log"]
+    for row, T in zip(got["odometry"], expected, strict=True):
+        pose = SimpleNamespace(
+            position=SimpleNamespace(x=row[4], y=row[5], z=row[6]),
+            orientation=SimpleNamespace(x=row[7], y=row[8], z=row[9], w=row[10]),
+        )
+        np.testing.assert_allclose(camera_pose(pose_matrix(pose), DEFAULT_T_BASE_CAM), T, atol=1e-5)
+    assert np.abs(expected[-1] - posenet[-1]).max() > 1e-3  # the gyro changed the poses
 
 
 @needs_rclpy

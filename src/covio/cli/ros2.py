@@ -89,6 +89,21 @@ def _register_node(commands: argparse._SubParsersAction) -> None:
         default=d.speed_type,
         help="geometry_msgs/TwistStamped or nav_msgs/Odometry (its twist)",
     )
+    g.add_argument(
+        "--gyro-source",
+        choices=["imu", "twist"],
+        help="the gyro, for --gyro rotation: imu (sensor_msgs/Imu on --gyro-topic) or twist "
+        "(the speed messages' angular velocity); default none",
+    )
+    g.add_argument("--gyro-topic", default=d.gyro_topic, help="sensor_msgs/Imu (--gyro-source imu)")
+    g.add_argument(
+        "--imu-to-base",
+        type=float,
+        nargs=4,
+        default=list(d.imu_to_base),
+        metavar=("QX", "QY", "QZ", "QW"),
+        help="R_base_imu: the IMU's axes in base_link (default: aligned)",
+    )
     g.add_argument("--prefix", default=d.prefix, help="namespace of the outputs")
     g.add_argument("--odom-frame", default=d.odom_frame)
     g.add_argument("--base-frame", default=d.base_frame)
@@ -148,6 +163,11 @@ def _register_play(commands: argparse._SubParsersAction) -> None:
     g.add_argument("--image-out", default=d.image_topic, help="image topic")
     g.add_argument("--camera-info-out", default=d.camera_info_topic, help="CameraInfo topic")
     g.add_argument("--twist-out", default=d.twist_topic, help="TwistStamped topic")
+    g.add_argument(
+        "--imu-out",
+        default=d.imu_topic,
+        help="sensor_msgs/Imu topic of the gyro, where the source has one ('': none)",
+    )
     g.add_argument("--encoding", choices=["rgb8", "bgr8", "mono8"], default=d.encoding)
     g.add_argument(
         "--compressed", choices=["png", "jpeg"], help="send CompressedImage on IMAGE_OUT/compressed"
@@ -177,10 +197,11 @@ def node_settings(args: argparse.Namespace) -> object:
 
     apply_realtime_defaults(args, asynchronous=True)
     online = learner_config(args)
-    if online.baseline is not None or online.gyro != "off":
+    if online.baseline is not None or online.gyro_loss:
         raise OptionError(
-            "the node runs PoseNet's real-time predictor beside the learner: the baselines "
-            "and the gyro uses (--gyro) run only in covio adapt / covio run "
+            "the node runs PoseNet's real-time predictor beside the learner (--gyro rotation "
+            "included, with --gyro-source): the baselines and the gyro loss (--gyro loss, "
+            "loss+rotation) run only in covio adapt / covio run "
             f"(got --mode {args.mode} --gyro {args.gyro})"
         )
     if args.no_learner:
@@ -196,6 +217,9 @@ def node_settings(args: argparse.Namespace) -> object:
             calibration="" if args.calibration is None else str(args.calibration),
             speed_topic=args.speed_topic,
             speed_type=args.speed_type,
+            gyro_source=args.gyro_source or "",
+            gyro_topic=args.gyro_topic,
+            imu_to_base=tuple(args.imu_to_base),
             tolerance_s=args.tolerance_s,
             max_wait_s=args.max_wait_s,
             publish_every=args.publish_every,
@@ -242,6 +266,7 @@ def run_play(args: argparse.Namespace) -> int:
             image_topic=args.image_out,
             camera_info_topic=args.camera_info_out,
             twist_topic=args.twist_out,
+            imu_topic=args.imu_out,
             rate_hz=args.rate_hz,
             stamp=args.stamp,
             encoding=args.encoding,

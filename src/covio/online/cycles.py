@@ -22,7 +22,7 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -326,7 +326,8 @@ class UpdateCycles:
                 self.scaler.update()
             if self.anchors is not None:  # decoupled decay towards the source weights
                 with torch.no_grad():
-                    torch._foreach_lerp_(self.parameters, self.anchors, self.config.source_decay)
+                    params = cast(list[Tensor], self.parameters)
+                    torch._foreach_lerp_(params, self.anchors, self.config.source_decay)
             self.updates += 1
         result.adapted = self.config.update_cycles > 0
         if self.config.update_cycles == 0:

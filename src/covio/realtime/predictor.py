@@ -4,6 +4,12 @@ It never waits for the learner: before each frame it compares the channel's vers
 (one shared-memory load) and, when a newer one is published, copies the pose decoder's slice of
 it into its own decoder — between two frames, never during one. The encoders are frozen during
 adaptation, so only the decoder travels.
+
+With ``gyro_rotation`` (``OnlineConfig.gyro = "rotation"``, beyond the paper) each kept frame's
+pose takes its rotation from the gyro integrated since the previous kept frame and its length
+from the IMU distance, PoseNet's translation giving only the direction: what the synchronous
+:class:`covio.online.Learner` does with the same setting
+(:func:`covio.inertial.with_gyro_rotation`).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from covio.data.frame import Frame
 from covio.data.gating import DistanceGate
 from covio.data.resize import resize_frame
 from covio.geometry import pose_vector_to_matrix
+from covio.inertial import RotationIntegrator, with_gyro_rotation
 from covio.models.bundle import Networks
 from covio.realtime.channel import WeightChannel
 
@@ -68,6 +75,10 @@ class Predictor:
         precision: ``"fp32"``, ``"bf16"`` or ``"fp16"`` (CUDA) autocast of PoseNet (the pose is
             composed in float64 either way), see :mod:`covio.accel`.
         channels_last: PoseNet in channels-last memory order (faster on the CPU).
+        gyro_rotation: each kept frame's rotation from the integrated gyro, its length from the
+            IMU distance (module docstring); every frame then needs gyro samples
+            (:class:`covio.data.DataError` naming ``imu.angular_velocity_radps`` where one has
+            none).
     """
 
     def __init__(
@@ -80,7 +91,9 @@ class Predictor:
         device: str | torch.device = "cpu",
         precision: Precision = "fp32",
         channels_last: bool = True,
+        gyro_rotation: bool = False,
     ) -> None:
+        self.gyro_rotation = bool(gyro_rotation)
         self.device = resolve_device(device)
         check_precision(precision, self.device)
         self.precision = precision
@@ -113,6 +126,7 @@ class Predictor:
     def reset(self) -> None:
         """Start a new trajectory (the weights stay)."""
         self.gate = DistanceGate(self.min_distance_m)
+        self.rotations = RotationIntegrator() if self.gyro_rotation else None
         self._previous: Tensor | None = None
         self._T_world_cam = np.eye(4)
         self.frames = 0
@@ -148,14 +162,21 @@ class Predictor:
         index = self.frames
         self.frames += 1
         decision = self.gate.offer(frame)
+        if self.rotations is not None:
+            self.rotations.offer(frame)
         pose = np.eye(4)
         if decision.keep:
+            rotation = None if self.rotations is None else self.rotations.take()
             small = resize_frame(frame, self.height, self.width)
             current = image_to_tensor(np.ascontiguousarray(small.image))
             if self._previous is not None:
                 pose = self.relative_pose(self._previous, current)
                 if not np.all(np.isfinite(pose)):
                     pose = np.eye(4)
+                if rotation is not None:
+                    pose = np.linalg.inv(
+                        with_gyro_rotation(np.linalg.inv(pose), rotation, decision.distance_m)
+                    )
             self._previous = current
             self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)
         return PoseEstimate(

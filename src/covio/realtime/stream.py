@@ -73,6 +73,14 @@ class RealtimeConfig:
         unknown = set(self.publish_parts) - set(Networks.PARTS)
         if unknown:
             raise ValueError(f"publish_parts: unknown {sorted(unknown)}; parts: {Networks.PARTS}")
+        online = self.learner.online
+        if online.baseline is not None or online.gyro_loss:
+            raise ValueError(
+                "the real-time predictor runs PoseNet (with gyro='rotation', PoseNet's direction "
+                "with the gyro's rotation); the baselines and the gyro loss run in the "
+                f"synchronous learner only (got baseline={online.baseline!r}, "
+                f"gyro={online.gyro!r})"
+            )
 
 
 class RealtimeOdometry:
@@ -133,6 +141,7 @@ class RealtimeOdometry:
             device=self.config.predictor_device,
             precision=self.config.predictor_precision or online.precision,
             channels_last=online.channels_last,
+            gyro_rotation=online.gyro_rotation,
         )
         if self.config.adapt:
             source = self._source

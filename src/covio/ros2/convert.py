@@ -35,6 +35,7 @@ __all__ = [
     "encode_image",
     "extrinsic_matrix",
     "fill_pose",
+    "imu_rotation_matrix",
     "intrinsics_from_camera_info",
     "pose_matrix",
     "speed_of_twist",
@@ -170,6 +171,18 @@ def extrinsic_matrix(values: Sequence[float] | None) -> np.ndarray:
     T[:3, :3] = quaternion_to_matrix(q / norm)
     T[:3, 3] = np.asarray(values[:3], dtype=np.float64)
     return T
+
+
+def imu_rotation_matrix(values: Sequence[float]) -> np.ndarray:
+    """``R_base_imu`` ``(3, 3)`` from ``[qx, qy, qz, qw]`` (a unit quaternion of the IMU's axes
+    in ``base_link``; ``imu_to_base``)."""
+    if len(values) != 4:
+        raise ValueError(f"imu_to_base: expected 4 numbers qx qy qz qw, got {len(values)}")
+    q = np.asarray(values, dtype=np.float64)
+    norm = float(np.linalg.norm(q))
+    if not np.all(np.isfinite(q)) or abs(norm - 1.0) > 1e-3:
+        raise ValueError(f"imu_to_base: the quaternion must have unit length, got {norm:.6f}")
+    return quaternion_to_matrix(q / norm)
 
 
 def body_pose(T_world_cam: np.ndarray, T_base_cam: np.ndarray) -> np.ndarray:

@@ -10,7 +10,15 @@ Subscribes (topic names are parameters):
   image's size where that differs);
 * ``speed_topic``: ``geometry_msgs/TwistStamped`` (``speed_type=twist``) or the twist of
   ``nav_msgs/Odometry`` (``speed_type=odometry``, wheel odometry); the speed is the length of
-  the linear velocity.
+  the linear velocity;
+* the gyro (``gyro_source``, beyond the paper's speed-only input; ``""``: none): ``imu``, the
+  ``angular_velocity`` of ``sensor_msgs/Imu`` on ``gyro_topic`` in the IMU's axes, turned into
+  the base's by ``imu_to_base`` (``qx qy qz qw``), or ``twist``, the angular part of the speed
+  messages (the base's axes); either is turned into the camera's by ``camera_to_base``. An
+  image then waits for both streams (:mod:`covio.ros2.pairing`). ``gyro`` (``off`` /
+  ``rotation``) says what the predictor does with it: ``rotation``, each pose's rotation from
+  the integrated gyro and its length from the IMU distance, PoseNet's direction (the
+  asynchronous predictor's ``gyro_rotation``).
 
 Each image is paired with the speed by stamp (:mod:`covio.ros2.pairing`), goes through the
 predictor (PoseNet, every frame, the latest published weights) and, unless ``adapt`` is off,
@@ -54,13 +62,14 @@ import threading
 import time
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from covio.data.frame import DataError, Frame
 from covio.data.resize import resize_frame, scale_intrinsics
 from covio.online import OnlineConfig
+from covio.online.config import GyroUse
 from covio.ros2.convert import (
     DEFAULT_T_BASE_CAM,
     ImageError,
@@ -69,13 +78,16 @@ from covio.ros2.convert import (
     decode_image,
     extrinsic_matrix,
     fill_pose,
+    imu_rotation_matrix,
     intrinsics_from_camera_info,
     speed_of_twist,
     stamp_s,
 )
-from covio.ros2.pairing import ImagePairer, PairedImage
+from covio.ros2.pairing import GyroHistory, ImagePairer, PairedImage
 
-__all__ = ["LOG_EVERY_S", "NodeSettings", "StateFolder", "run_node"]
+__all__ = ["GYRO_SOURCES", "LOG_EVERY_S", "NodeSettings", "StateFolder", "run_node"]
+
+GYRO_SOURCES = ("", "imu", "twist")
 
 LOG_EVERY_S = 5.0
 TIMER_PERIOD_S = 0.02
@@ -102,6 +114,8 @@ class NodeSettings:
         online: the learner's settings (``online.adapt`` False: the predictor only).
         image_topic, compressed, camera_info_topic, speed_topic, speed_type: the inputs (module
             docstring).
+        gyro_source, gyro_topic, imu_to_base: the gyro (module docstring; ``imu_to_base`` as
+            ``qx qy qz qw``).
         calibration: an ``intrinsics.yaml`` instead of ``camera_info_topic`` ("" for none).
         tolerance_s: how far the newest speed sample may lie before an image's stamp after
             ``max_wait_s`` of waiting (s).
@@ -127,6 +141,9 @@ class NodeSettings:
     calibration: str = ""
     speed_topic: str = "/vehicle/twist"
     speed_type: str = "twist"
+    gyro_source: str = ""
+    gyro_topic: str = "/imu/data"
+    imu_to_base: tuple[float, ...] = (0.0, 0.0, 0.0, 1.0)
     tolerance_s: float = 0.1
     max_wait_s: float = 0.5
     publish_every: int = 1
@@ -147,6 +164,20 @@ class NodeSettings:
     def __post_init__(self) -> None:
         if self.speed_type not in ("twist", "odometry"):
             raise ValueError(f"speed_type: twist or odometry, got {self.speed_type!r}")
+        if self.gyro_source not in GYRO_SOURCES:
+            raise ValueError(f"gyro_source: one of {GYRO_SOURCES}, got {self.gyro_source!r}")
+        if self.online.gyro_loss or self.online.baseline is not None:
+            raise ValueError(
+                "the node runs PoseNet's real-time predictor: gyro 'off' or 'rotation' (the gyro "
+                f"loss and the baselines run in covio adapt / covio run; got gyro="
+                f"{self.online.gyro!r}, baseline={self.online.baseline!r})"
+            )
+        if self.online.gyro_rotation and not self.gyro_source:
+            raise ValueError(
+                f"gyro={self.online.gyro!r} needs a gyro: gyro_source imu (sensor_msgs/Imu on "
+                "gyro_topic) or twist (the speed messages' angular velocity)"
+            )
+        imu_rotation_matrix(self.imu_to_base)  # checks it
         for name in ("depth_hz", "status_hz", "tolerance_s", "max_wait_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -227,7 +258,7 @@ class CovioNode:
         from nav_msgs.msg import Odometry
         from nav_msgs.msg import Path as PathMsg
         from rclpy.qos import QoSProfile
-        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
         from std_msgs.msg import String
 
         from covio.realtime import LearnerSettings, RealtimeConfig, RealtimeOdometry
@@ -239,7 +270,17 @@ class CovioNode:
         self.T_base_cam = extrinsic_matrix(settings.camera_to_base)
         self.drops = _DropLog(self.logger)
         self.pairer: ImagePairer[_Image] = ImagePairer(
-            tolerance_s=settings.tolerance_s, max_wait_s=settings.max_wait_s, on_drop=self.drops
+            tolerance_s=settings.tolerance_s,
+            max_wait_s=settings.max_wait_s,
+            on_drop=self.drops,
+            gyro=GyroHistory() if settings.gyro_source else None,
+        )
+        # Gyro rates into the camera's axes: R_cam_base (· R_base_imu for sensor_msgs/Imu).
+        R_cam_base = self.T_base_cam[:3, :3].T
+        self.R_cam_gyro = R_cam_base @ (
+            imu_rotation_matrix(settings.imu_to_base)
+            if settings.gyro_source == "imu"
+            else np.eye(3)
         )
         self.other_drops: collections.Counter[str] = collections.Counter()
         self._drop_lock = threading.Lock()
@@ -329,6 +370,8 @@ class CovioNode:
             node.create_subscription(TwistStamped, settings.speed_topic, self.on_speed, speed_qos)
         else:
             node.create_subscription(Odometry, settings.speed_topic, self.on_speed, speed_qos)
+        if settings.gyro_source == "imu":
+            node.create_subscription(Imu, settings.gyro_topic, self.on_gyro, speed_qos)
         self._work: collections.deque[PairedImage[_Image]] = collections.deque()
         self._work_cond = threading.Condition()
         self._stopping = False
@@ -342,7 +385,11 @@ class CovioNode:
         self.logger.info(
             f"covio node ready: {image_topic}"
             f" + {settings.calibration or settings.camera_info_topic} + {settings.speed_topic} "
-            f"({settings.speed_type}) → {prefix}/odometry, path, depth, status; learner "
+            f"({settings.speed_type})"
+            + {"": "", "imu": f" + gyro {settings.gyro_topic}", "twist": " + gyro (twist)"}[
+                settings.gyro_source
+            ]
+            + f" → {prefix}/odometry, path, depth, status; learner "
             f"{'on' if online.adapt else 'off'}; TF {'on' if self.tf else 'off (no tf2_msgs)'}"
         )
 
@@ -514,7 +561,16 @@ class CovioNode:
     def on_speed(self, msg: Any) -> None:
         twist = msg.twist.twist if self.s.speed_type == "odometry" else msg.twist
         speed = speed_of_twist(twist)
-        self._process(self.pairer.add_speed(stamp_s(msg.header.stamp), speed, time.monotonic()))
+        t, now = stamp_s(msg.header.stamp), time.monotonic()
+        if self.s.gyro_source == "twist":
+            a = twist.angular
+            self._process(self.pairer.add_gyro(t, self.R_cam_gyro @ [a.x, a.y, a.z], now))
+        self._process(self.pairer.add_speed(t, speed, now))
+
+    def on_gyro(self, msg: Any) -> None:
+        w = msg.angular_velocity
+        rates = self.R_cam_gyro @ np.array([w.x, w.y, w.z], dtype=np.float64)
+        self._process(self.pairer.add_gyro(stamp_s(msg.header.stamp), rates, time.monotonic()))
 
     def on_timer(self) -> None:
         now = time.monotonic()
@@ -658,5 +714,6 @@ def _with_parameters(node: Any, settings: NodeSettings) -> NodeSettings:
         value = node.declare_parameter(name, getattr(online, name)).value
         online = dataclasses.replace(online, **{name: value})
     adapt = node.declare_parameter("adapt", online.adapt).value
-    online = dataclasses.replace(online, adapt=bool(adapt))
+    gyro = node.declare_parameter("gyro", online.gyro).value  # OnlineConfig checks it
+    online = dataclasses.replace(online, adapt=bool(adapt), gyro=cast(GyroUse, str(gyro)))
     return dataclasses.replace(settings, online=online, **values)

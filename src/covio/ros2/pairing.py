@@ -18,6 +18,15 @@ Every drop has a reason (:data:`DROP_REASONS`), counted in :attr:`ImagePairer.dr
 passed to the ``on_drop`` callback with a message that names the stamps: images out of order
 (a stamp not after the previous image's), speed missing or late, speed samples out of order
 (a sample not after the newest one).
+
+With a gyro stream (``ImagePairer(gyro=GyroHistory())``, :meth:`ImagePairer.add_gyro`: the
+angular velocity in the camera's axes, from ``sensor_msgs/Imu`` or a twist's angular part) an
+image waits for both streams to reach its stamp, and one that is decided by waiting is dropped
+as ``gyro_missing`` / ``gyro_late`` where the gyro ends more than ``tolerance_s`` before it. Its
+:class:`~covio.data.frame.Imu` then holds every speed and gyro stamp of the interval: the speed
+interpolated linearly at the gyro's stamps and the gyro at the speed's (both held beyond their
+ends), which leaves the distance the gate integrates (linear between samples) and the rotation
+the gyro integrates unchanged.
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ import numpy as np
 
 from covio.data.frame import Imu
 
-__all__ = ["DROP_REASONS", "ImagePairer", "PairedImage", "SpeedHistory"]
+__all__ = ["DROP_REASONS", "GyroHistory", "ImagePairer", "PairedImage", "SpeedHistory"]
 
 T = TypeVar("T")
 
@@ -41,6 +50,9 @@ DROP_REASONS = (
     "speed_missing",
     "speed_late",
     "speed_out_of_order",
+    "gyro_missing",
+    "gyro_late",
+    "gyro_out_of_order",
 )
 
 
@@ -94,6 +106,61 @@ class SpeedHistory:
         return Imu(np.array(self.stamps_s[lo:hi]), np.array(self.speeds_mps[lo:hi]))
 
 
+class GyroHistory:
+    """Angular-velocity samples (rad/s, ``(3,)``, the camera's axes) in strictly increasing
+    stamp order; ``keep_s`` as :class:`SpeedHistory`'s."""
+
+    def __init__(self, keep_s: float = 10.0) -> None:
+        self.keep_s = float(keep_s)
+        self.stamps_s: list[float] = []
+        self.rates_radps: list[np.ndarray] = []
+
+    def __len__(self) -> int:
+        return len(self.stamps_s)
+
+    @property
+    def newest_s(self) -> float | None:
+        """The newest sample's stamp (s), ``None`` before the first."""
+        return self.stamps_s[-1] if self.stamps_s else None
+
+    def add(self, stamp_s: float, rates_radps: np.ndarray) -> bool:
+        """Append a sample; ``False`` (not stored) when its stamp is not after the newest or a
+        value is not finite."""
+        rates = np.asarray(rates_radps, dtype=np.float64).reshape(3)
+        if not (np.isfinite(stamp_s) and np.all(np.isfinite(rates))):
+            return False
+        if self.stamps_s and stamp_s <= self.stamps_s[-1]:
+            return False
+        self.stamps_s.append(float(stamp_s))
+        self.rates_radps.append(rates)
+        cut = bisect.bisect_left(self.stamps_s, stamp_s - self.keep_s) - 1
+        if cut > 0:
+            del self.stamps_s[:cut]
+            del self.rates_radps[:cut]
+        return True
+
+    def stamps_in(self, after_s: float | None, until_s: float) -> np.ndarray:
+        """The stamps in ``(after_s, until_s]`` (``after_s=None``: all up to ``until_s``)."""
+        lo = 0 if after_s is None else bisect.bisect_right(self.stamps_s, after_s)
+        hi = bisect.bisect_right(self.stamps_s, until_s)
+        return np.array(self.stamps_s[lo:hi], dtype=np.float64)
+
+    def at(self, times_s: np.ndarray) -> np.ndarray:
+        """``(N, 3)``: the rates at ``times_s``, linear between samples, held beyond the ends."""
+        rates = np.stack(self.rates_radps)
+        return np.stack([np.interp(times_s, self.stamps_s, rates[:, i]) for i in range(3)], axis=1)
+
+
+def _with_gyro(
+    imu: Imu, speeds: SpeedHistory, gyro: GyroHistory, after_s: float | None, until_s: float
+) -> Imu:
+    """``imu`` (the speed samples of the interval) with the gyro's stamps of the interval added
+    (module docstring)."""
+    stamps = np.union1d(imu.timestamps_s, gyro.stamps_in(after_s, until_s))
+    speed = np.interp(stamps, speeds.stamps_s, speeds.speeds_mps)
+    return Imu(stamps, speed, gyro.at(stamps))
+
+
 @dataclass(frozen=True)
 class PairedImage(Generic[T]):
     """An image paired with its speed samples.
@@ -101,7 +168,7 @@ class PairedImage(Generic[T]):
     Attributes:
         stamp_s: the image's stamp (s).
         payload: what was given to :meth:`ImagePairer.add_image` (the decoded image, ...).
-        imu: the speed samples since the previous paired image.
+        imu: the speed (and gyro) samples since the previous paired image.
         held: paired after waiting, with the speed held over a gap (no sample at or after the
             stamp).
     """
@@ -130,6 +197,7 @@ class ImagePairer(Generic[T]):
             while the speed stream is silent.
         max_pending: images waiting at most (the oldest is then decided).
         on_drop: ``on_drop(reason, message)`` for every drop.
+        gyro: the gyro stream's samples (``None``: no gyro; the images' IMU has speed only).
         dropped: drops so far by reason (:data:`DROP_REASONS`).
     """
 
@@ -138,6 +206,7 @@ class ImagePairer(Generic[T]):
     max_pending: int = 5
     on_drop: Callable[[str, str], None] | None = None
     speeds: SpeedHistory = field(default_factory=SpeedHistory)
+    gyro: GyroHistory | None = None
     dropped: collections.Counter[str] = field(default_factory=collections.Counter)
     paired: int = 0
 
@@ -153,6 +222,7 @@ class ImagePairer(Generic[T]):
         self._last_image_s: float | None = None  # the newest image accepted (paired or waiting)
         self._last_paired_s: float | None = None
         self._speed_arrived_s: float | None = None  # wall time of the newest stored sample
+        self._gyro_arrived_s: float | None = None
 
     @property
     def pending(self) -> int:
@@ -177,6 +247,35 @@ class ImagePairer(Generic[T]):
             )
         return self._release(now_s, waited=False)
 
+    def add_gyro(
+        self, stamp_s: float, rates_radps: np.ndarray, now_s: float
+    ) -> list[PairedImage[T]]:
+        """A gyro sample (rad/s, the camera's axes); returns the images it made ready."""
+        if self.gyro is None:
+            raise RuntimeError("this pairer has no gyro stream (ImagePairer(gyro=GyroHistory()))")
+        newest = self.gyro.newest_s
+        if self.gyro.add(stamp_s, rates_radps):
+            self._gyro_arrived_s = now_s
+        else:
+            self._drop(
+                "gyro_out_of_order",
+                f"gyro sample at {stamp_s:.6f} s dropped: not after the newest "
+                f"({newest if newest is None else f'{newest:.6f}'} s) or not finite",
+            )
+        return self._release(now_s, waited=False)
+
+    def _behind(self, stamp_s: float) -> list[float | None]:
+        """The wall arrival times of the streams that have not reached ``stamp_s`` yet."""
+        behind = []
+        newest = self.speeds.newest_s
+        if newest is None or newest < stamp_s:
+            behind.append(self._speed_arrived_s)
+        if self.gyro is not None:
+            newest = self.gyro.newest_s
+            if newest is None or newest < stamp_s:
+                behind.append(self._gyro_arrived_s)
+        return behind
+
     def add_image(self, stamp_s: float, payload: T, now_s: float) -> list[PairedImage[T]]:
         """An image (any payload, e.g. the decoded frame); returns the images ready now."""
         last = self._last_image_s
@@ -196,20 +295,40 @@ class ImagePairer(Generic[T]):
         return ready + self._release(now_s, waited=False)
 
     def _decide(self, head: _Pending[T], why: str) -> PairedImage[T] | None:
-        """Pair ``head`` with the speed there is (held within the tolerance) or drop it."""
+        """Pair ``head`` with the speed (and gyro) there is, held within the tolerance, or drop
+        it."""
         newest = self.speeds.newest_s
         covered = newest is not None and newest >= head.stamp_s
-        if covered or (newest is not None and newest >= head.stamp_s - self.tolerance_s):
-            imu = self.speeds.samples(self._last_paired_s, head.stamp_s)
-            assert imu is not None
-            self._last_paired_s = head.stamp_s
-            self.paired += 1
-            return PairedImage(head.stamp_s, head.payload, imu, held=not covered)
         waited = (
             f"{self.max_pending} newer images waiting"
             if why == "queue_full"
-            else f"no speed message for {self.max_wait_s:.3f} s"
+            else f"no message for {self.max_wait_s:.3f} s"
         )
+        if covered or (newest is not None and newest >= head.stamp_s - self.tolerance_s):
+            if self.gyro is not None:
+                gyro_newest = self.gyro.newest_s
+                if gyro_newest is None:
+                    self._drop(
+                        "gyro_missing",
+                        f"image at {head.stamp_s:.6f} s dropped: no gyro message yet ({waited})",
+                    )
+                    return None
+                if gyro_newest < head.stamp_s - self.tolerance_s:
+                    self._drop(
+                        "gyro_late",
+                        f"image at {head.stamp_s:.6f} s dropped: the newest gyro sample is "
+                        f"{head.stamp_s - gyro_newest:.3f} s older (tolerance "
+                        f"{self.tolerance_s:.3f} s; {waited})",
+                    )
+                    return None
+                covered = covered and gyro_newest >= head.stamp_s
+            imu = self.speeds.samples(self._last_paired_s, head.stamp_s)
+            assert imu is not None
+            if self.gyro is not None:
+                imu = _with_gyro(imu, self.speeds, self.gyro, self._last_paired_s, head.stamp_s)
+            self._last_paired_s = head.stamp_s
+            self.paired += 1
+            return PairedImage(head.stamp_s, head.payload, imu, held=not covered)
         if newest is None:
             self._drop(
                 "speed_missing",
@@ -234,14 +353,12 @@ class ImagePairer(Generic[T]):
 
     def _release(self, now_s: float, waited: bool) -> list[PairedImage[T]]:
         ready: list[PairedImage[T]] = []
-        silent = waited and (
-            self._speed_arrived_s is None or now_s - self._speed_arrived_s >= self.max_wait_s
-        )
         while self._pending:
             head = self._pending[0]
-            newest = self.speeds.newest_s
-            covered = newest is not None and newest >= head.stamp_s
-            if not covered and not (silent and now_s - head.arrived_s >= self.max_wait_s):
+            behind = self._behind(head.stamp_s)
+            # Silent: every stream that has not reached the image sent nothing for max_wait_s.
+            silent = waited and all(a is None or now_s - a >= self.max_wait_s for a in behind)
+            if behind and not (silent and now_s - head.arrived_s >= self.max_wait_s):
                 break
             self._pending.popleft()
             paired = self._decide(head, "waited")

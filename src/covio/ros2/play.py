@@ -2,7 +2,10 @@
 
 For every frame, in order: its speed samples (``geometry_msgs/TwistStamped`` on
 ``twist_topic``, frame ``base_frame``: ``linear.x`` the IMU speed, ``angular`` the gyro turned
-into body axes where the source has one), then ``sensor_msgs/CameraInfo`` and the image
+into body axes where the source has one; where it has one, each sample also as
+``sensor_msgs/Imu`` on ``imu_topic``, frame ``base_frame``: ``angular_velocity`` and, where the
+source has it, ``linear_acceleration`` in body axes, no orientation), then
+``sensor_msgs/CameraInfo`` and the image
 (``sensor_msgs/Image`` ``rgb8`` / ``bgr8`` / ``mono8``, or ``CompressedImage`` PNG / JPEG on
 ``image_topic/compressed``), all stamped with the source's timestamps (``stamp="now"``: shifted
 so that each frame is stamped with the wall time at which it is sent; its speed samples by the
@@ -39,6 +42,7 @@ class PlaySettings:
         wait_s: how long to wait for a subscriber of the image topic before sending anyway.
         linger_s: how long to stay after the last frame (so that reliable messages arrive).
         frames: send at most this many frames (``None``: all).
+        imu_topic: where the gyro goes as ``sensor_msgs/Imu`` (``""``: not sent).
     """
 
     image_topic: str = "/camera/image_raw"
@@ -53,6 +57,7 @@ class PlaySettings:
     wait_s: float = 30.0
     linger_s: float = 1.0
     frames: int | None = None
+    imu_topic: str = "/imu/data"
 
     def __post_init__(self) -> None:
         if self.stamp not in ("recorded", "now"):
@@ -104,9 +109,15 @@ class _Messages:
     def __init__(self, node: Any, settings: PlaySettings) -> None:
         from geometry_msgs.msg import TwistStamped
         from rclpy.qos import QoSProfile
-        from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+        from sensor_msgs.msg import CameraInfo, CompressedImage, Image, Imu
 
         self.s = settings
+        self.Imu = Imu
+        self.imu = (
+            node.create_publisher(Imu, settings.imu_topic, QoSProfile(depth=1000))
+            if settings.imu_topic
+            else None
+        )
         self.TwistStamped, self.CameraInfo = TwistStamped, CameraInfo
         self.Image, self.CompressedImage = Image, CompressedImage
         qos = QoSProfile(depth=100)
@@ -162,6 +173,23 @@ class _Messages:
             twist.twist.angular.x, twist.twist.angular.y, twist.twist.angular.z = map(float, w)
         self.twist.publish(twist)
 
+    def send_imu(self, time_s: float, gyro: np.ndarray, accel: np.ndarray | None) -> None:
+        if self.imu is None:
+            return
+        msg = self.Imu()
+        self.stamp(msg, time_s)
+        msg.header.frame_id = self.s.base_frame
+        msg.orientation_covariance[0] = -1.0  # no orientation (REP-145)
+        w = R_BODY_OPTICAL @ np.asarray(gyro, dtype=np.float64)
+        msg.angular_velocity.x, msg.angular_velocity.y, msg.angular_velocity.z = map(float, w)
+        if accel is None:
+            msg.linear_acceleration_covariance[0] = -1.0
+        else:
+            a = R_BODY_OPTICAL @ np.asarray(accel, dtype=np.float64)
+            acc = msg.linear_acceleration
+            acc.x, acc.y, acc.z = map(float, a)
+        self.imu.publish(msg)
+
 
 def publish_frames(node: Any, frames: Any, settings: PlaySettings) -> PlaySummary:
     """Send ``frames`` (a covio sequence or a list of frames) on ``node``'s publishers."""
@@ -197,8 +225,13 @@ def publish_frames(node: Any, frames: Any, settings: PlaySettings) -> PlaySummar
         shift = time.time() - t if settings.stamp == "now" else 0.0
         imu = frame.imu
         gyro = imu.angular_velocity_radps
+        accel = imu.linear_acceleration_mps2
         for k, sample_s in enumerate(imu.timestamps_s):
             if last_speed_s < sample_s <= t:
+                if gyro is not None:
+                    messages.send_imu(
+                        float(sample_s) + shift, gyro[k], None if accel is None else accel[k]
+                    )
                 messages.send_speed(
                     float(sample_s) + shift,
                     float(imu.speed_mps[k]),
