@@ -611,6 +611,14 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         help=f"μ, the gyro rotation term's weight per radian with --gyro loss or loss+rotation "
         f"(default {DEFAULT_GYRO_LOSS_WEIGHT})",
     )
+    g.add_argument(
+        "--pose-length",
+        choices=["posenet", "imu"],
+        default=d.pose_length,
+        help="the output pose's length: posenet (the paper's) or imu (each kept pair's "
+        "translation re-scaled to the IMU distance, PoseNet's rotation and direction; the "
+        "output only, training does not see it)",
+    )
     g.add_argument("--batch-size", type=int, default=d.batch_size, help="b: current + b-1 replay")
     cycles = g.add_argument(
         "--update-cycles", type=int, default=d.update_cycles, help="c: updates per frame"
@@ -797,6 +805,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             train_width=args.train_width,
             source_decay=args.source_decay,
             current_weight=args.current_weight,
+            pose_length=args.pose_length,
         )
 
 

@@ -19,6 +19,8 @@ Baseline = Literal["constant-velocity", "speed-only", "imu"]
 GyroUse = Literal["off", "loss", "rotation", "loss+rotation"]
 BASELINES: tuple[str, ...] = ("constant-velocity", "speed-only", "imu")
 GYRO_USES: tuple[str, ...] = ("off", "loss", "rotation", "loss+rotation")
+PoseLength = Literal["posenet", "imu"]
+POSE_LENGTHS: tuple[str, ...] = ("posenet", "imu")
 # ``micro_batch_size="auto"``: one sample at a time on the CPU from this many pixels (640×192).
 AUTO_MICRO_BATCH_PIXELS = 640 * 192
 
@@ -97,6 +99,11 @@ class OnlineConfig:
             replay samples sharing the rest equally (``0.5`` with ``b = 3``: the current triplet
             1/2, each replay sample 1/4); ``None`` (default): every sample ``1/b``, the
             paper's. A batch without replay samples gives the current triplet the whole loss.
+        pose_length: the output pose's length (beyond the paper): ``"posenet"`` (default, the
+            paper's: PoseNet's translation as it is) or ``"imu"``: each kept pair's translation
+            re-scaled to the gate's IMU distance, PoseNet's rotation and direction kept (only
+            the output: training does not see it). ``gyro`` with ``rotation`` already takes
+            the IMU length; the baselines have their own.
     """
 
     adapt: bool = True
@@ -121,8 +128,11 @@ class OnlineConfig:
     train_width: int | None = None
     source_decay: float = 0.0
     current_weight: float | None = None
+    pose_length: PoseLength = "posenet"
 
     def __post_init__(self) -> None:
+        if self.pose_length not in POSE_LENGTHS:
+            raise ValueError(f"pose_length: one of {POSE_LENGTHS}, got {self.pose_length!r}")
         if self.current_weight is not None:
             w = self.current_weight
             if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 < w <= 1.0:

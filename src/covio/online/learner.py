@@ -185,6 +185,15 @@ class Learner:
             pose = np.linalg.inv(
                 with_gyro_rotation(np.linalg.inv(pose), rotation, decision.distance_m)
             )
+        elif (
+            self.config.pose_length == "imu"
+            and self.config.baseline is None
+            and len(self._history) > 1
+        ):
+            T_prev_cur = np.linalg.inv(pose)  # PoseNet's rotation, the IMU's length
+            pose = np.linalg.inv(
+                with_gyro_rotation(T_prev_cur, T_prev_cur[:3, :3], decision.distance_m)
+            )
         self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)
         result.pose = pose
         result.T_world_cam = self.T_world_cam

@@ -79,6 +79,8 @@ class Predictor:
             IMU distance (module docstring); every frame then needs gyro samples
             (:class:`covio.data.DataError` naming ``imu.angular_velocity_radps`` where one has
             none).
+        imu_length: each kept frame's translation re-scaled to the IMU distance, PoseNet's
+            rotation and direction kept (``OnlineConfig.pose_length = "imu"``).
     """
 
     def __init__(
@@ -92,8 +94,10 @@ class Predictor:
         precision: Precision = "fp32",
         channels_last: bool = True,
         gyro_rotation: bool = False,
+        imu_length: bool = False,
     ) -> None:
         self.gyro_rotation = bool(gyro_rotation)
+        self.imu_length = bool(imu_length)
         self.device = resolve_device(device)
         check_precision(precision, self.device)
         self.precision = precision
@@ -176,6 +180,11 @@ class Predictor:
                 if rotation is not None:
                     pose = np.linalg.inv(
                         with_gyro_rotation(np.linalg.inv(pose), rotation, decision.distance_m)
+                    )
+                elif self.imu_length:
+                    T_prev_cur = np.linalg.inv(pose)
+                    pose = np.linalg.inv(
+                        with_gyro_rotation(T_prev_cur, T_prev_cur[:3, :3], decision.distance_m)
                     )
             self._previous = current
             self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)

@@ -142,6 +142,7 @@ class RealtimeOdometry:
             precision=self.config.predictor_precision or online.precision,
             channels_last=online.channels_last,
             gyro_rotation=online.gyro_rotation,
+            imu_length=online.pose_length == "imu",
         )
         if self.config.adapt:
             source = self._source
