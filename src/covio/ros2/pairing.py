@@ -35,7 +35,7 @@ import bisect
 import collections
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Generic, TypeVar
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 
@@ -56,18 +56,18 @@ DROP_REASONS = (
 )
 
 
-class SpeedHistory:
-    """Speed samples in strictly increasing stamp order.
+class _Samples:
+    """Stamped samples in strictly increasing stamp order.
 
     Args:
         keep_s: samples older than the newest by more than this are forgotten (the last one
-            before that window is kept, to hold the speed over a gap).
+            before that window is kept, to hold the value over a gap).
     """
 
     def __init__(self, keep_s: float = 10.0) -> None:
         self.keep_s = float(keep_s)
         self.stamps_s: list[float] = []
-        self.speeds_mps: list[float] = []
+        self.values: list[Any] = []
 
     def __len__(self) -> int:
         return len(self.stamps_s)
@@ -77,20 +77,33 @@ class SpeedHistory:
         """The newest sample's stamp (s), ``None`` before the first."""
         return self.stamps_s[-1] if self.stamps_s else None
 
-    def add(self, stamp_s: float, speed_mps: float) -> bool:
-        """Append a sample; ``False`` (not stored) when its stamp is not after the newest or the
-        values are not finite."""
-        if not (np.isfinite(stamp_s) and np.isfinite(speed_mps)):
+    def _append(self, stamp_s: float, value: object, finite: bool) -> bool:
+        """Append a sample; ``False`` (not stored) when its stamp is not after the newest or
+        its values are not ``finite``."""
+        if not (np.isfinite(stamp_s) and finite):
             return False
         if self.stamps_s and stamp_s <= self.stamps_s[-1]:
             return False
         self.stamps_s.append(float(stamp_s))
-        self.speeds_mps.append(float(speed_mps))
+        self.values.append(value)
         cut = bisect.bisect_left(self.stamps_s, stamp_s - self.keep_s) - 1
         if cut > 0:
             del self.stamps_s[:cut]
-            del self.speeds_mps[:cut]
+            del self.values[:cut]
         return True
+
+
+class SpeedHistory(_Samples):
+    """Speed samples (m/s) in strictly increasing stamp order (``keep_s``: :class:`_Samples`)."""
+
+    @property
+    def speeds_mps(self) -> list[float]:
+        return self.values
+
+    def add(self, stamp_s: float, speed_mps: float) -> bool:
+        """Append a sample; ``False`` (not stored) when its stamp is not after the newest or the
+        value is not finite."""
+        return self._append(stamp_s, float(speed_mps), bool(np.isfinite(speed_mps)))
 
     def samples(self, after_s: float | None, until_s: float) -> Imu | None:
         """The samples in ``(after_s, until_s]`` (``after_s=None``: all up to ``until_s``); where
@@ -106,38 +119,19 @@ class SpeedHistory:
         return Imu(np.array(self.stamps_s[lo:hi]), np.array(self.speeds_mps[lo:hi]))
 
 
-class GyroHistory:
+class GyroHistory(_Samples):
     """Angular-velocity samples (rad/s, ``(3,)``, the camera's axes) in strictly increasing
-    stamp order; ``keep_s`` as :class:`SpeedHistory`'s."""
-
-    def __init__(self, keep_s: float = 10.0) -> None:
-        self.keep_s = float(keep_s)
-        self.stamps_s: list[float] = []
-        self.rates_radps: list[np.ndarray] = []
-
-    def __len__(self) -> int:
-        return len(self.stamps_s)
+    stamp order (``keep_s``: :class:`_Samples`)."""
 
     @property
-    def newest_s(self) -> float | None:
-        """The newest sample's stamp (s), ``None`` before the first."""
-        return self.stamps_s[-1] if self.stamps_s else None
+    def rates_radps(self) -> list[np.ndarray]:
+        return self.values
 
     def add(self, stamp_s: float, rates_radps: np.ndarray) -> bool:
         """Append a sample; ``False`` (not stored) when its stamp is not after the newest or a
         value is not finite."""
         rates = np.asarray(rates_radps, dtype=np.float64).reshape(3)
-        if not (np.isfinite(stamp_s) and np.all(np.isfinite(rates))):
-            return False
-        if self.stamps_s and stamp_s <= self.stamps_s[-1]:
-            return False
-        self.stamps_s.append(float(stamp_s))
-        self.rates_radps.append(rates)
-        cut = bisect.bisect_left(self.stamps_s, stamp_s - self.keep_s) - 1
-        if cut > 0:
-            del self.stamps_s[:cut]
-            del self.rates_radps[:cut]
-        return True
+        return self._append(stamp_s, rates, bool(np.all(np.isfinite(rates))))
 
     def stamps_in(self, after_s: float | None, until_s: float) -> np.ndarray:
         """The stamps in ``(after_s, until_s]`` (``after_s=None``: all up to ``until_s``)."""
