@@ -193,3 +193,21 @@ def with_gyro_rotation(
     norm = float(np.linalg.norm(t))
     direction = t / norm if norm > 1e-9 else np.array([0.0, 0.0, 1.0])
     return _pose(rotation_prev_cur, direction * float(distance_m))
+
+
+def imu_output_pose(
+    pose_cur_prev: np.ndarray,
+    rotation_prev_cur: np.ndarray | None,
+    distance_m: float,
+    imu_length: bool,
+) -> np.ndarray:
+    """A kept pair's output ``T_cur_prev`` ``(4, 4)`` from PoseNet's: with the gyro's
+    rotation (``rotation_prev_cur`` given) the rotation and the IMU length
+    (:func:`with_gyro_rotation`), else with ``imu_length`` PoseNet's rotation and direction at
+    the IMU length, else PoseNet's as it is. Shared by the learner and the real-time predictor."""
+    T_prev_cur = np.linalg.inv(pose_cur_prev)
+    if rotation_prev_cur is not None:
+        return np.linalg.inv(with_gyro_rotation(T_prev_cur, rotation_prev_cur, distance_m))
+    if imu_length:
+        return np.linalg.inv(with_gyro_rotation(T_prev_cur, T_prev_cur[:3, :3], distance_m))
+    return pose_cur_prev

@@ -18,9 +18,9 @@ from covio.data.gating import DistanceGate
 from covio.inertial import (
     RotationIntegrator,
     dead_reckoning_pose,
+    imu_output_pose,
     so3_log,
     speed_only_pose,
-    with_gyro_rotation,
 )
 from covio.models.bundle import Networks
 from covio.online import state as state_io
@@ -181,18 +181,12 @@ class Learner:
             pose = self._predict_pose(self._history[-2].tensor, kept.tensor)
             if not np.all(np.isfinite(pose)):
                 pose = np.eye(4)
-        if self.config.gyro_rotation and rotation is not None and len(self._history) > 1:
-            pose = np.linalg.inv(
-                with_gyro_rotation(np.linalg.inv(pose), rotation, decision.distance_m)
-            )
-        elif (
-            self.config.pose_length == "imu"
-            and self.config.baseline is None
-            and len(self._history) > 1
-        ):
-            T_prev_cur = np.linalg.inv(pose)  # PoseNet's rotation, the IMU's length
-            pose = np.linalg.inv(
-                with_gyro_rotation(T_prev_cur, T_prev_cur[:3, :3], decision.distance_m)
+        if self.config.baseline is None and len(self._history) > 1:
+            pose = imu_output_pose(
+                pose,
+                rotation if self.config.gyro_rotation else None,
+                decision.distance_m,
+                self.config.pose_length == "imu",
             )
         self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)
         result.pose = pose

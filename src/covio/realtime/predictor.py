@@ -27,7 +27,7 @@ from covio.data.frame import Frame
 from covio.data.gating import DistanceGate
 from covio.data.resize import resize_frame
 from covio.geometry import pose_vector_to_matrix
-from covio.inertial import RotationIntegrator, with_gyro_rotation
+from covio.inertial import RotationIntegrator, imu_output_pose
 from covio.models.bundle import Networks
 from covio.realtime.channel import WeightChannel
 
@@ -177,15 +177,7 @@ class Predictor:
                 pose = self.relative_pose(self._previous, current)
                 if not np.all(np.isfinite(pose)):
                     pose = np.eye(4)
-                if rotation is not None:
-                    pose = np.linalg.inv(
-                        with_gyro_rotation(np.linalg.inv(pose), rotation, decision.distance_m)
-                    )
-                elif self.imu_length:
-                    T_prev_cur = np.linalg.inv(pose)
-                    pose = np.linalg.inv(
-                        with_gyro_rotation(T_prev_cur, T_prev_cur[:3, :3], decision.distance_m)
-                    )
+                pose = imu_output_pose(pose, rotation, decision.distance_m, self.imu_length)
             self._previous = current
             self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)
         return PoseEstimate(
