@@ -103,8 +103,22 @@ def main() -> int:
         v: {f: {k: float(np.mean(x)) for k, x in kinds.items()} for f, kinds in rows.items()}
         for v, rows in summary.items()
     }
+    # The runs' own provenance: the model (sha256) and commit that made the trajectories.
+    runs = [
+        json.loads((job / "done.json").read_text()).get("provenance") or {}
+        for job in sorted((args.experiment / "jobs").iterdir())
+        if (job / "done.json").is_file()
+    ]
+    made_by = {
+        "models": sorted({json.dumps(r.get("model"), sort_keys=True) for r in runs}),
+        "commits": sorted({(r.get("code") or {}).get("commit") or "?" for r in runs}),
+    }
     record = {
         "experiment": str(args.experiment),
+        "runs_made_by": {
+            "models": [json.loads(m) for m in made_by["models"]],
+            "commits": made_by["commits"],
+        },
         "lengths_m": LENGTHS_M,
         "note": "post hoc, on recorded trajectories: each kept frame's motion re-scaled to the "
         "gate's IMU distance (PoseNet's rotation and direction kept); folder names without "
@@ -112,7 +126,7 @@ def main() -> int:
         "t_err_percent_per_seed": summary,
         "t_err_percent_mean": means,
         "jobs": jobs,
-        "provenance": provenance(),
+        "provenance": provenance(),  # this analysis's
     }
     args.out.write_text(json.dumps(record, indent=1) + "\n")
     print(json.dumps(means, indent=1))
