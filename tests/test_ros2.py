@@ -511,7 +511,7 @@ def test_node_with_the_gyro_publishes_the_gyro_rotation_poses(
     args = ["--checkpoint", str(checkpoint), "--no-learner", "--depth-hz", "0"]
     args += ["--gyro", "rotation", "--gyro-source", source]
     got = _session(tmp_path, f"gyro-{source}-int", _domain(), args, FRAMES)
-    assert f"gyro ({source})" in got["log"] or "gyro /imu/data" in got["log"], got["log"]
+    assert {"imu": "+ gyro /imu/data", "twist": "+ gyro (twist)"}[source] in got["log"], got["log"]
     sequence = open_play_sequence(SPEC)
     frames = [sequence[i] for i in range(len(sequence))]
     nets = load_checkpoint(checkpoint)
