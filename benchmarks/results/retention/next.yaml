@@ -1,7 +1,7 @@
 # Issue 25, the next round (RULE.md, "Next round"), written before any job of it ran:
 # the IMU's length for every mode, and the small centred reservoir buffer, on new held-out
 # seeds 7-11 (never run before), the same drives as confirm.yaml.
-# Amended 2026-12-23 17:22 UTC, before any job ran: 'covio posenet length' dropped for time (see RULE.md).
+# Amended 2026-12-23 17:16 UTC, before any job ran: 'covio posenet length' dropped for time (see RULE.md).
 name: retention-next
 description: 'seeds 7-11: night_city then forest_road, 120 frames each; every mode with --pose-length imu; the candidate N = 25 centred reservoir'
 table: continual
