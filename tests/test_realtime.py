@@ -409,6 +409,12 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
         assert triplet == kept_frames[p - 2 : p + 1]
     assert np.all(np.diff(log["weights_version"]) >= 0)
     assert "t_err_percent" in metrics
+    # --predictor-backend auto (the default): ONNX Runtime runs the encoder where it is installed
+    from covio.export.pose_encoder import unavailable_reason
+
+    ort = unavailable_reason() is None
+    assert metrics["predictor_backend"] == ("onnxruntime" if ort else "torch")
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["predictor_backend"] == "auto"
     assert not mp.active_children()
 
 
@@ -526,6 +532,7 @@ def test_covio_run_async_on_the_kitti_excerpt_logs_consecutive_triplets(
     argv = ["run", "--async", "--checkpoint", str(tmp_path / "ckpt"), "--out", str(tmp_path)]
     argv += ["--update-cycles", "1", "--batch-size", "2", "--lengths", "10,20", "--no-weights"]
     argv += ["--learner-delay", "0.2", "--nominal-rate-hz", "10", "--speed-from-poses"]
+    argv += ["--predictor-backend", "torch"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # speed from the ground-truth poses
         assert main([*argv, str(KITTI_EXCERPT)]) == 0
@@ -544,3 +551,4 @@ def test_covio_run_async_on_the_kitti_excerpt_logs_consecutive_triplets(
     _check_triplets(triplets, distances, kept, rel=1e-6)  # the log holds 9 digits
     assert all(1.0 < d < 1.5 for pair in distances for d in pair)
     assert np.isfinite(metrics["t_err_percent"])
+    assert metrics["predictor_backend"] == "torch"

@@ -484,6 +484,10 @@ def test_node_without_learner_publishes_the_only_source_poses_per_image(
     status = json.loads(got["status"])
     assert status["images_in"] == FRAMES and status["dropped"] == {}, status
     assert status["learner_status"] == "disabled"
+    from covio.export.pose_encoder import unavailable_reason
+
+    ort = unavailable_reason() is None  # auto: ONNX Runtime where it is installed
+    assert status["predictor_backend"] == ("onnxruntime" if ort else "torch")
     for row, frame, T in zip(odometry, frames, expected, strict=True):
         assert (row[0], row[1]) == stamp_ns(frame.timestamp_s)
         assert row[2:4] == ["odom", "base_link"]

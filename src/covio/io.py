@@ -1,4 +1,4 @@
-"""Small file helpers shared by every module: atomic writes.
+"""Small file helpers shared by every module: atomic writes and covio's cache folder.
 
 Every file covio writes goes through :func:`atomic_write`, and takes the mode that the process's
 umask gives a new file (``0o666 & ~umask``: 0644 under the usual umask 022, 0600 under 077),
@@ -19,9 +19,19 @@ __all__ = [
     "atomic_write",
     "atomic_write_bytes",
     "atomic_write_text",
+    "cache_dir",
     "check_or_write_json",
     "current_umask",
 ]
+
+
+def cache_dir() -> Path:
+    """covio's cache folder (compiled kernels, exported graphs): ``$COVIO_CACHE_DIR``, else
+    ``$XDG_CACHE_HOME/covio``, else ``~/.cache/covio`` (not created here)."""
+    if os.environ.get("COVIO_CACHE_DIR"):
+        return Path(os.environ["COVIO_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "covio"
 
 
 def current_umask() -> int:

@@ -751,6 +751,20 @@ def add_realtime_learner_options(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(update_cycles=None, batch_size=None)
 
 
+def add_predictor_backend_option(parser: argparse.ArgumentParser | Any) -> None:
+    """``--predictor-backend`` for the commands with a real-time predictor (the choices are
+    :data:`covio.realtime.predictor.PREDICTOR_BACKENDS`, spelled here so that ``--help`` needs
+    no torch)."""
+    parser.add_argument(
+        "--predictor-backend",
+        choices=("auto", "torch", "onnxruntime"),
+        default="auto",
+        help="what runs the predictor's PoseNet encoder: onnxruntime (CPU, fp32; exported once "
+        "into covio's cache folder), torch, or auto (default: onnxruntime where it can run, "
+        "else torch)",
+    )
+
+
 def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> None:
     """Fill the learner options that :func:`add_realtime_learner_options` left unset: the
     real-time settings where ``asynchronous`` and not ``--paper-settings``, else the paper's."""

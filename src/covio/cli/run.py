@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 from covio.cli.commands import add_command_parser
 from covio.cli.options import (
     add_hidden_alias,
+    add_predictor_backend_option,
     add_realtime_learner_options,
     add_run_options,
     add_trust_state_option,
@@ -64,6 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--publish-every", type=int, default=1, metavar="K", help="adapted steps")
     p.add_argument("--learner-threads", type=int, default=1, help="torch threads of the learner")
     p.add_argument("--predictor-threads", type=int, default=1, help="torch threads here")
+    add_predictor_backend_option(p)
     p.add_argument(
         "--predictor-device",
         default=None,
@@ -151,6 +153,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         "predictor_threads": args.predictor_threads,
         "device": device,
         "predictor_device": predictor_device,
+        "predictor_backend": args.predictor_backend,
         "online": online.to_dict(),
         "lengths_m": list(lengths_m(args)),
         "skip_bad_frames": args.skip_bad_frames,
@@ -166,6 +169,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         learner_threads=args.learner_threads,
         learner_device=device,
         predictor_device=predictor_device,
+        predictor_backend=args.predictor_backend,
         drain_s=args.drain_s,
         learner_delay_s=args.learner_delay_s,
         lengths_m=lengths_m(args),

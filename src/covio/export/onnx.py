@@ -38,7 +38,7 @@ from torch import Tensor, nn
 from covio import __version__
 from covio.errors import CovioError
 from covio.geometry import pose_vector_to_matrix
-from covio.io import atomic_write_text
+from covio.io import atomic_write, atomic_write_text
 from covio.models.bundle import ModelConfig, Networks
 
 __all__ = [
@@ -199,9 +199,7 @@ def _export_one(
             verbose=False,
         )
     assert program is not None
-    tmp = path.with_name(path.name + ".tmp")
-    program.save(str(tmp), external_data=False)
-    tmp.replace(path)
+    atomic_write(path, lambda tmp: program.save(str(tmp), external_data=False))
 
 
 def export_onnx(

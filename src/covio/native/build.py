@@ -25,6 +25,8 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from covio.io import cache_dir
+
 __all__ = ["available", "library", "reason_unavailable"]
 
 _SOURCE = Path(__file__).with_name("photometric.c")
@@ -33,13 +35,6 @@ _lock = threading.Lock()
 # The loaded library ("lib") or why there is none ("why"), and the kernels' thread pool
 # ("pool", "pool_size"); cleared, everything is loaded again on the next call.
 _state: dict[str, Any] = {}
-
-
-def _cache_dir() -> Path:
-    if os.environ.get("COVIO_CACHE_DIR"):
-        return Path(os.environ["COVIO_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "covio"
 
 
 def _cpu_signature() -> str:
@@ -100,7 +95,7 @@ def _load() -> ctypes.CDLL | str:
     for flags in ([*_FLAGS, *native], _FLAGS):
         identity = [_SOURCE.read_text(), " ".join(flags), cc, version, _cpu_signature()]
         key = hashlib.sha256("\0".join(identity).encode()).hexdigest()[:20]
-        for folder in (_cache_dir() / "kernels", private):
+        for folder in (cache_dir() / "kernels", private):
             path = folder / f"photometric-{key}.so"
             if folder == private:
                 try:

@@ -10,12 +10,20 @@ pose takes its rotation from the gyro integrated since the previous kept frame a
 from the IMU distance, PoseNet's translation giving only the direction: what the synchronous
 :class:`covio.online.Learner` does with the same setting
 (:func:`covio.inertial.with_gyro_rotation`).
+
+With ``backend="onnxruntime"`` (``"auto"`` picks it on the CPU in float32 where ONNX Runtime is
+installed) PoseNet's frozen encoder runs as an ONNX graph in ONNX Runtime
+(:class:`covio.export.pose_encoder.OnnxPoseEncoder`, exported once into covio's cache folder)
+and the pose decoder, the part that learns, stays in PyTorch: the same poses to float32
+rounding, in less time per frame on these CPUs (``benchmarks/predictor_backend.py``).
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import torch
@@ -31,9 +39,14 @@ from covio.inertial import RotationIntegrator, imu_output_pose
 from covio.models.bundle import Networks
 from covio.realtime.channel import WeightChannel
 
-__all__ = ["PoseEstimate", "Predictor"]
+if TYPE_CHECKING:
+    from covio.export.pose_encoder import OnnxPoseEncoder
+
+__all__ = ["PREDICTOR_BACKENDS", "PoseEstimate", "Predictor", "PredictorBackend"]
 
 POSE_PREFIX = "pose_decoder."
+PredictorBackend = Literal["torch", "onnxruntime", "auto"]
+PREDICTOR_BACKENDS: tuple[str, ...] = ("torch", "onnxruntime", "auto")
 
 
 @dataclass(frozen=True)
@@ -81,6 +94,16 @@ class Predictor:
             none).
         imu_length: each kept frame's translation re-scaled to the IMU distance, PoseNet's
             rotation and direction kept (``OnlineConfig.pose_length = "imu"``).
+        backend: what runs PoseNet's encoder: ``"torch"`` (default), ``"onnxruntime"`` (CPU,
+            ``fp32`` only; a :class:`ValueError` otherwise, and
+            :class:`covio.export.onnx.OnnxExportError` where ONNX Runtime is missing or the
+            export fails) or ``"auto"`` (ONNX Runtime where it can run, with one warning where
+            its export fails, else PyTorch). :attr:`backend` says which one runs.
+        threads: ONNX Runtime's threads (``None``: ``torch.get_num_threads()``).
+
+    Attributes:
+        backend: ``"torch"`` or ``"onnxruntime"``, the one running.
+        backend_note: why ``"auto"`` chose PyTorch (``None`` otherwise).
     """
 
     def __init__(
@@ -95,7 +118,11 @@ class Predictor:
         channels_last: bool = True,
         gyro_rotation: bool = False,
         imu_length: bool = False,
+        backend: PredictorBackend = "torch",
+        threads: int | None = None,
     ) -> None:
+        if backend not in PREDICTOR_BACKENDS:
+            raise ValueError(f"backend: one of {PREDICTOR_BACKENDS}, got {backend!r}")
         self.gyro_rotation = bool(gyro_rotation)
         self.imu_length = bool(imu_length)
         self.device = resolve_device(device)
@@ -108,6 +135,8 @@ class Predictor:
             networks.pose_decoder.to(self.device).eval(), channels_last
         )
         self.height, self.width = networks.config.height, networks.config.width
+        self.onnx_encoder: OnnxPoseEncoder | None = None
+        self.backend, self.backend_note = self._choose_backend(backend, threads)
         self.channel = channel
         self.prefix = prefix
         self.min_distance_m = float(min_distance_m)
@@ -126,6 +155,36 @@ class Predictor:
                     self._targets.append((params[key], a - start, b - start))
             self._flat = np.empty(stop - start, dtype=np.float32)
         self.reset()
+
+    def _choose_backend(
+        self, backend: PredictorBackend, threads: int | None
+    ) -> tuple[str, str | None]:
+        if backend == "torch":
+            return "torch", None
+        from covio.export.onnx import OnnxExportError
+        from covio.export.pose_encoder import OnnxPoseEncoder, unavailable_reason
+
+        why = None
+        if self.device.type != "cpu":
+            why = f"ONNX Runtime runs the predictor on the CPU only (device {self.device})"
+        elif self.precision != "fp32":
+            why = f"ONNX Runtime runs the predictor in fp32 only (precision {self.precision})"
+        else:
+            why = unavailable_reason()
+        if why is not None:
+            if backend == "onnxruntime":
+                raise ValueError(f"backend 'onnxruntime': {why}")
+            return "torch", why
+        try:
+            self.onnx_encoder = OnnxPoseEncoder(
+                self.pose_encoder, self.height, self.width, threads=threads
+            )
+        except OnnxExportError as exc:
+            if backend == "onnxruntime":
+                raise
+            warnings.warn(f"predictor: PyTorch instead of ONNX Runtime ({exc})", stacklevel=3)
+            return "torch", str(exc)
+        return "onnxruntime", None
 
     def reset(self) -> None:
         """Start a new trajectory (the weights stay)."""
@@ -155,7 +214,11 @@ class Predictor:
         ``T_later_earlier``."""
         pair = torch.cat([earlier, later], 0)[None].to(self.device)
         with autocast(self.precision, self.device):
-            axis_angle, translation = self.pose_decoder(self.pose_encoder(pair)[-1])
+            if self.onnx_encoder is not None:
+                features = self.onnx_encoder(pair)
+            else:
+                features = self.pose_encoder(pair)[-1]
+            axis_angle, translation = self.pose_decoder(features)
         T = pose_vector_to_matrix(axis_angle[:, 0].double(), translation[:, 0].double())[0]
         return T.cpu().numpy()
 

@@ -34,7 +34,12 @@ from covio.realtime.learner import (
     LearnerReport,
     LearnerSettings,
 )
-from covio.realtime.predictor import PoseEstimate, Predictor
+from covio.realtime.predictor import (
+    PREDICTOR_BACKENDS,
+    PoseEstimate,
+    Predictor,
+    PredictorBackend,
+)
 
 __all__ = ["RealtimeConfig", "RealtimeOdometry"]
 
@@ -57,6 +62,8 @@ class RealtimeConfig:
             ``learner.device``; the two may differ).
         predictor_precision: the predictor's precision (``None``: the learner's,
             ``learner.online.precision``).
+        predictor_backend: what runs the predictor's PoseNet encoder (``"torch"``,
+            ``"onnxruntime"``, ``"auto"``; :class:`covio.realtime.Predictor`).
     """
 
     learner: LearnerSettings = field(default_factory=LearnerSettings)
@@ -66,8 +73,13 @@ class RealtimeConfig:
     max_pending_estimates: int = 1000
     predictor_device: str = "cpu"
     predictor_precision: Precision | None = None
+    predictor_backend: PredictorBackend = "torch"
 
     def __post_init__(self) -> None:
+        if self.predictor_backend not in PREDICTOR_BACKENDS:
+            raise ValueError(
+                f"predictor_backend: one of {PREDICTOR_BACKENDS}, got {self.predictor_backend!r}"
+            )
         if "pose_decoder" not in self.publish_parts:
             raise ValueError("publish_parts must include 'pose_decoder' (the predictor needs it)")
         unknown = set(self.publish_parts) - set(Networks.PARTS)
@@ -143,6 +155,7 @@ class RealtimeOdometry:
             channels_last=online.channels_last,
             gyro_rotation=online.gyro_rotation,
             imu_length=online.pose_length == "imu",
+            backend=self.config.predictor_backend,
         )
         if self.config.adapt:
             source = self._source

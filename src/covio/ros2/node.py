@@ -70,6 +70,7 @@ from covio.data.frame import DataError, Frame
 from covio.data.resize import resize_frame, scale_intrinsics
 from covio.online import OnlineConfig
 from covio.online.config import GyroUse
+from covio.realtime.predictor import PREDICTOR_BACKENDS
 from covio.ros2.convert import (
     DEFAULT_T_BASE_CAM,
     ImageError,
@@ -122,6 +123,8 @@ class NodeSettings:
         max_wait_s: how long an image waits for a speed sample at or after its stamp (s).
         publish_every: the learner publishes its decoders every this many adapted steps.
         learner_threads: torch threads of the learner process.
+        predictor_backend: what runs the predictor's PoseNet encoder (``auto``, ``torch``,
+            ``onnxruntime``; :class:`covio.realtime.Predictor`); the status names the one running.
         depth_hz: the depth topic's maximum rate (0: no depth).
         status_hz: the status topic's rate.
         camera_to_base: ``T_base_cam`` as ``x y z qx qy qz qw``.
@@ -148,6 +151,7 @@ class NodeSettings:
     max_wait_s: float = 0.5
     publish_every: int = 1
     learner_threads: int = 1
+    predictor_backend: str = "auto"
     depth_hz: float = 1.0
     status_hz: float = 1.0
     camera_to_base: tuple[float, ...] = field(default_factory=_default_extrinsic)
@@ -176,6 +180,10 @@ class NodeSettings:
             raise ValueError(
                 f"gyro={self.online.gyro!r} needs a gyro: gyro_source imu (sensor_msgs/Imu on "
                 "gyro_topic) or twist (the speed messages' angular velocity)"
+            )
+        if self.predictor_backend not in PREDICTOR_BACKENDS:
+            raise ValueError(
+                f"predictor_backend: one of {PREDICTOR_BACKENDS}, got {self.predictor_backend!r}"
             )
         imu_rotation_matrix(self.imu_to_base)  # checks it
         for name in ("depth_hz", "status_hz", "tolerance_s", "max_wait_s"):
@@ -321,6 +329,7 @@ class CovioNode:
                 extra_delay_s=settings.learner_delay_s,
             ),
             adapt=online.adapt,
+            predictor_backend=settings.predictor_backend,  # type: ignore[arg-type]
         )
         self.odometry = RealtimeOdometry(networks, config)
         if state is not None and online.adapt:
@@ -483,6 +492,7 @@ class CovioNode:
             "dropped": {**self.pairer.dropped, **self.other_drops},
             "pending": self.pairer.pending,
             "learner_status": odometry.learner_status,
+            "predictor_backend": None if odometry.predictor is None else odometry.predictor.backend,
             "learner_triplets": odometry.learner_triplets,
             "learner_took": len(reports),
             "learner_skipped": odometry.skipped_steps,

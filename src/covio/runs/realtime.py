@@ -42,7 +42,7 @@ if TYPE_CHECKING:
     from torch import Tensor
 
     from covio.realtime import RealtimeConfig, RealtimeOdometry
-    from covio.realtime.predictor import PoseEstimate
+    from covio.realtime.predictor import PoseEstimate, PredictorBackend
 
 __all__ = ["RealtimeRun", "playback_record"]
 
@@ -135,6 +135,8 @@ class RealtimeRun:
         publish_every: publish the decoders after every this many adapted steps.
         learner_threads: torch threads of the learner process.
         learner_device, predictor_device: where each runs.
+        predictor_backend: what runs the predictor's PoseNet encoder
+            (:class:`covio.realtime.Predictor`; each sequence's metrics name the one that ran).
         drain_s: after the last frame, wait up to this long for the learner's step.
         learner_delay_s: extra sleep per learner step (to slow it down in tests).
         lengths_m: KITTI segment lengths of the metrics.
@@ -153,6 +155,7 @@ class RealtimeRun:
     learner_threads: int = 1
     learner_device: str = "cpu"
     predictor_device: str = "cpu"
+    predictor_backend: PredictorBackend = "torch"
     drain_s: float = 0.0
     learner_delay_s: float = 0.0
     lengths_m: tuple[float, ...] = DEFAULT_LENGTHS_M
@@ -195,6 +198,7 @@ class RealtimeRun:
                 learner=settings,
                 adapt=self.online.adapt,
                 predictor_device=self.predictor_device,
+                predictor_backend=self.predictor_backend,
             )
             observer = self.observer
             if observer is None:
@@ -203,6 +207,8 @@ class RealtimeRun:
                 odometry = _observed_odometry(self.networks, config, observer, name, indices)
             directory = self.run_dir / folder
             odometry.start(state_path=state)
+            assert odometry.predictor is not None
+            predictor_backend = odometry.predictor.backend
             try:
                 if observer is not None:
                     observer.begin_sequence(
@@ -222,6 +228,7 @@ class RealtimeRun:
             record.bad_frames = bad
             extra: dict[str, Any] = {
                 "mode": "async",
+                "predictor_backend": predictor_backend,
                 "load_s": load_s,
                 **result.metrics(),
                 "frames": len(record),
