@@ -11,10 +11,17 @@ the latency of a frame is the wall time at which its Odometry arrives minus its 
 loopback DDS). The node's own figure (image callback → Odometry published) comes from its status
 topic. The first ``--warmup`` frames are left out of the percentiles.
 
+Each of ``--backends`` (default: ``torch`` and ``onnxruntime``, what runs the predictor's PoseNet
+encoder, ``covio ros2 node --predictor-backend``) gets ``--repeats`` sessions, interleaved
+(torch, onnxruntime, torch, ...) so that a change in the machine's load falls on both; the
+pooled latencies of a backend's sessions give its percentiles, and the ratio of the two
+backends' p50 and p95 is taken within this run only. The ONNX graph is exported (or found in
+covio's cache) before the first session, so no session waits for an export.
+
 Writes benchmarks/results/ros2_latency.json (with :func:`covio.provenance.provenance`) and
 prints it:
 
-    .venv/bin/python benchmarks/ros2_latency.py [--frames 250] [--rate-hz 10]
+    .venv/bin/python benchmarks/ros2_latency.py [--frames 250] [--rate-hz 10] [--repeats 2]
 """
 
 from __future__ import annotations
@@ -50,11 +57,13 @@ def main() -> int:
     parser.add_argument(
         "--paper-settings", action="store_true", help="the node's learner with b = 3, c = 5"
     )
+    parser.add_argument("--backends", nargs="+", default=["torch", "onnxruntime"])
+    parser.add_argument("--repeats", type=int, default=2, help="sessions per backend")
     args = parser.parse_args()
 
     from covio.models.checkpoint import load_checkpoint, save_checkpoint
     from covio.ros2.dds import configure_dds
-    from covio.ros2.play import PlaySettings, open_play_sequence, publish_frames
+    from covio.ros2.play import open_play_sequence
 
     networks = load_checkpoint("shipped")
     height, width = networks.config.height, networks.config.width
@@ -63,72 +72,31 @@ def main() -> int:
     frames = [sequence[i] for i in range(len(sequence))]
     print(f"rendered {len(frames)} frames in {time.perf_counter() - began:.1f} s", file=sys.stderr)
 
+    if "onnxruntime" in args.backends:
+        from covio.export.pose_encoder import OnnxPoseEncoder
+
+        encoder = OnnxPoseEncoder(networks.pose_encoder, height, width, threads=1)
+        print(f"ONNX graph: {encoder.path} (exported now: {encoder.exported})", file=sys.stderr)
+
     domain = random.Random(os.getpid()).randint(100, 199)
     configure_dds(domain_id=domain)
     import rclpy
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import String
 
-    with tempfile.TemporaryDirectory(prefix="covio-ros2-bench-") as tmp:
-        checkpoint = save_checkpoint(networks, Path(tmp) / "nets")
-        env = {**os.environ, "OMP_NUM_THREADS": "1"}
-        command = [sys.executable, "-m", "covio.ros2", "ros2", "node"]
-        command += ["--checkpoint", str(checkpoint), "--domain-id", str(domain)]
-        command += ["--status-hz", "2"]
-        if args.paper_settings:
-            command += ["--paper-settings"]
-        node_log = Path(tmp) / "node.log"
-        node_process = subprocess.Popen(
-            command, stdout=node_log.open("wb"), stderr=subprocess.STDOUT, env=env
-        )
-        rclpy.init(args=["bench"])
-        listener = rclpy.create_node("covio_bench_listener")
-        arrivals: dict[tuple[int, int], float] = {}
-        statuses: list[dict] = []
-
-        def on_odometry(msg: Odometry) -> None:
-            arrivals[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.time()
-
-        listener.create_subscription(Odometry, "/covio/odometry", on_odometry, 100)
-        listener.create_subscription(
-            String, "/covio/status", lambda m: statuses.append(json.loads(m.data)), 100
-        )
-        executor = SingleThreadedExecutor()
-        executor.add_node(listener)
-        spinner = threading.Thread(target=executor.spin, daemon=True)
-        spinner.start()
-        player = rclpy.create_node("covio_bench_player")
-        try:
-            deadline = time.monotonic() + 300
-            while listener.count_publishers("/covio/odometry") == 0:
-                if time.monotonic() > deadline or node_process.poll() is not None:
-                    raise RuntimeError(f"the node did not come up:\n{node_log.read_text()}")
-                time.sleep(0.1)
-            settings = PlaySettings(rate_hz=args.rate_hz, stamp="now", wait_s=120, linger_s=3)
-            summary = publish_frames(player, frames, settings)
-            time.sleep(1.0)
-            final = statuses[-1] if statuses else {}
-        finally:
-            node_process.send_signal(signal.SIGINT)
-            node_process.wait(120)
-            executor.shutdown()
-            player.destroy_node()
-            listener.destroy_node()
-            rclpy.shutdown()
-    assert summary.image_stamps_s is not None
-    latencies = []
-    missing = 0
-    from covio.ros2.convert import stamp_ns
-
-    for stamp in summary.image_stamps_s[args.warmup :]:
-        arrived = arrivals.get(stamp_ns(stamp))
-        if arrived is None:
-            missing += 1
-        else:
-            latencies.append(arrived - stamp)
-    values = np.array(latencies)
-    results = {
+    rclpy.init(args=["bench"])
+    sessions: dict[str, list[dict]] = {backend: [] for backend in args.backends}
+    try:
+        with tempfile.TemporaryDirectory(prefix="covio-ros2-bench-") as tmp:
+            checkpoint = save_checkpoint(networks, Path(tmp) / "nets")
+            for repeat in range(args.repeats):
+                for backend in args.backends:
+                    print(f"session {repeat + 1}: {backend}", file=sys.stderr)
+                    sessions[backend].append(
+                        _session(args, frames, checkpoint, domain, backend, Path(tmp))
+                    )
+    finally:
+        rclpy.shutdown()
+    runs = {backend: _pooled(found) for backend, found in sessions.items()}
+    results: dict = {
         "provenance": provenance("shipped"),
         "settings": {
             "frames": len(frames),
@@ -144,23 +112,124 @@ def main() -> int:
             + ", 1 thread, publish every step)",
             "dds": "loopback UDP + shared memory (covio.ros2.dds)",
             "node_threads": "OMP_NUM_THREADS=1",
+            "sessions_per_backend": args.repeats,
+            "order": "interleaved: " + ", ".join(args.backends) + " per repeat",
         },
-        "frames_sent": summary.frames,
-        "late_sends": summary.late_frames,
-        "odometry_received": len(arrivals),
-        "odometry_missing_after_warmup": missing,
-        "latency_p50_s": float(np.percentile(values, 50)) if values.size else None,
-        "latency_p95_s": float(np.percentile(values, 95)) if values.size else None,
-        "latency_max_s": float(values.max()) if values.size else None,
-        "node_latency_p50_s": final.get("latency_p50_s"),
-        "node_latency_p95_s": final.get("latency_p95_s"),
-        "node_status": final,
+        "backends": runs,
     }
+    if {"torch", "onnxruntime"} <= set(runs):
+        results["onnxruntime_over_torch"] = {
+            key: runs["onnxruntime"][key] / runs["torch"][key]
+            for key in ("latency_p50_s", "latency_p95_s")
+            if runs["onnxruntime"].get(key) and runs["torch"].get(key)
+        }
     text = json.dumps(results, indent=1) + "\n"
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, text)
     print(text)
     return 0
+
+
+def _pooled(sessions: list[dict]) -> dict:
+    """One backend's sessions: latencies pooled into percentiles, each session's status kept."""
+    values = np.concatenate([np.asarray(s["latencies_s"]) for s in sessions])
+    return {
+        "sessions": len(sessions),
+        "frames_sent": sum(s["frames_sent"] for s in sessions),
+        "late_sends": sum(s["late_sends"] for s in sessions),
+        "odometry_received": sum(s["odometry_received"] for s in sessions),
+        "odometry_missing_after_warmup": sum(s["missing"] for s in sessions),
+        "latency_p50_s": float(np.percentile(values, 50)) if values.size else None,
+        "latency_p95_s": float(np.percentile(values, 95)) if values.size else None,
+        "latency_max_s": float(values.max()) if values.size else None,
+        "node_latency_p50_s_per_session": [s["status"].get("latency_p50_s") for s in sessions],
+        "node_latency_p95_s_per_session": [s["status"].get("latency_p95_s") for s in sessions],
+        "per_session_p95_s": [
+            float(np.percentile(s["latencies_s"], 95)) if s["latencies_s"] else None
+            for s in sessions
+        ],
+        "node_status": [s["status"] for s in sessions],
+    }
+
+
+def _session(
+    args: argparse.Namespace,
+    frames: list,
+    checkpoint: Path,
+    domain: int,
+    backend: str,
+    tmp: Path,
+) -> dict:
+    """One node process with ``backend``: publish the frames, gather the Odometry arrivals."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import String
+
+    from covio.ros2.convert import stamp_ns
+    from covio.ros2.play import PlaySettings, publish_frames
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    command = [sys.executable, "-m", "covio.ros2", "ros2", "node"]
+    command += ["--checkpoint", str(checkpoint), "--domain-id", str(domain)]
+    command += ["--status-hz", "2", "--predictor-backend", backend]
+    if args.paper_settings:
+        command += ["--paper-settings"]
+    node_log = tmp / f"node-{backend}.log"
+    node_process = subprocess.Popen(
+        command, stdout=node_log.open("wb"), stderr=subprocess.STDOUT, env=env
+    )
+    listener = rclpy.create_node("covio_bench_listener")
+    arrivals: dict[tuple[int, int], float] = {}
+    statuses: list[dict] = []
+
+    def on_odometry(msg: Odometry) -> None:
+        arrivals[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.time()
+
+    listener.create_subscription(Odometry, "/covio/odometry", on_odometry, 100)
+    listener.create_subscription(
+        String, "/covio/status", lambda m: statuses.append(json.loads(m.data)), 100
+    )
+    executor = SingleThreadedExecutor()
+    executor.add_node(listener)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    player = rclpy.create_node("covio_bench_player")
+    try:
+        deadline = time.monotonic() + 300
+        while listener.count_publishers("/covio/odometry") == 0:
+            if time.monotonic() > deadline or node_process.poll() is not None:
+                raise RuntimeError(f"the node did not come up:\n{node_log.read_text()}")
+            time.sleep(0.1)
+        settings = PlaySettings(rate_hz=args.rate_hz, stamp="now", wait_s=120, linger_s=3)
+        summary = publish_frames(player, frames, settings)
+        time.sleep(1.0)
+        final = statuses[-1] if statuses else {}
+    finally:
+        node_process.send_signal(signal.SIGINT)
+        node_process.wait(120)
+        executor.shutdown()
+        player.destroy_node()
+        listener.destroy_node()
+    if final.get("predictor_backend") != backend:
+        raise RuntimeError(f"the node ran {final.get('predictor_backend')!r}, not {backend!r}")
+    assert summary.image_stamps_s is not None
+    latencies = []
+    missing = 0
+    for stamp in summary.image_stamps_s[args.warmup :]:
+        arrived = arrivals.get(stamp_ns(stamp))
+        if arrived is None:
+            missing += 1
+        else:
+            latencies.append(arrived - stamp)
+    return {
+        "frames_sent": summary.frames,
+        "late_sends": summary.late_frames,
+        "odometry_received": len(arrivals),
+        "missing": missing,
+        "latencies_s": latencies,
+        "status": final,
+    }
 
 
 if __name__ == "__main__":
