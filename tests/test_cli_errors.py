@@ -285,29 +285,21 @@ def test_an_interrupted_command_says_so_in_one_line(tmp_path: Path) -> None:
     assert err.strip().splitlines() == ["covio synth: interrupted"], err
 
 
-def test_the_real_time_paths_refuse_the_gyro_loss_and_a_gyro_they_do_not_have(
+def test_the_real_time_paths_refuse_the_baselines_and_a_gyro_they_do_not_have(
     capsys: pytest.CaptureFixture[str], tmp_path: Path
 ) -> None:
-    """--async and the ROS 2 node run PoseNet's predictor: --gyro rotation, not the gyro loss;
-    the node's --gyro rotation needs --gyro-source (checked before rclpy is needed)."""
+    """--async and the ROS 2 node run PoseNet's predictor: not the baselines; the node's gyro
+    (--gyro rotation, loss, loss+rotation) needs --gyro-source (checked before rclpy is
+    needed)."""
     spec = "synth:forest_road:frames=5"
-    err = usage_error(
-        capsys,
-        [
-            "run",
-            spec,
-            "--checkpoint",
-            "shipped",
-            "--async",
-            "--gyro",
-            "loss",
-            "--out",
-            str(tmp_path),
-        ],
-    )
-    assert "--gyro loss" in err and "drop --async" in err
-    err = usage_error(capsys, ["ros2", "node", "--gyro", "loss"])
-    assert "gyro loss" in err
+    argv = ["run", spec, "--checkpoint", "shipped", "--async", "--mode", "imu"]
+    err = usage_error(capsys, [*argv, "--out", str(tmp_path)])
+    assert "baselines" in err and "drop --async" in err
+    err = usage_error(capsys, ["ros2", "node", "--mode", "speed-only"])
+    assert "baselines" in err
+    for gyro in ("loss", "loss+rotation"):
+        err = usage_error(capsys, ["ros2", "node", "--gyro", gyro])
+        assert "gyro_source imu" in err, gyro
     err = usage_error(capsys, ["ros2", "node", "--gyro", "rotation"])
     assert "gyro_source imu" in err
     err = usage_error(

@@ -269,11 +269,61 @@ def test_realtime_odometry_passes_gyro_rotation_to_its_predictor(nets: Networks)
 
 
 def test_realtime_config_refuses_what_the_predictor_cannot_run() -> None:
-    with pytest.raises(ValueError, match="gyro loss"):
-        RealtimeConfig(learner=LearnerSettings(online=OnlineConfig(gyro="loss", loss=_gyro_loss())))
     with pytest.raises(ValueError, match="baselines"):
         RealtimeConfig(learner=LearnerSettings(online=OnlineConfig(baseline="imu", adapt=False)))
     RealtimeConfig(learner=LearnerSettings(online=OnlineConfig(gyro="rotation")))
+    RealtimeConfig(learner=LearnerSettings(online=OnlineConfig(gyro="loss", loss=_gyro_loss())))
+
+
+@pytest.mark.heavy
+def test_the_async_learners_jobs_carry_the_gyro_losss_targets(nets: Networks) -> None:
+    """gyro='loss' in the asynchronous learner: the main process integrates the gyro between
+    kept frames and each job carries the turns of its two pairs (by hand: −ω·Δt for a constant
+    rate, PoseNet's convention); the step on such a job is the synchronous gyro-loss step."""
+    from covio.realtime.learner import LearnerProcess
+
+    omega, frames = _gyro_frames()
+    config = OnlineConfig(
+        gyro="loss",
+        loss=_gyro_loss(),
+        update_cycles=1,
+        batch_size=2,
+        min_distance_m=0.6,
+        replay=ReplayConfig(threshold=1.01),
+    )
+    decoders = {f"pose_decoder.{k}": v for k, v in nets.pose_decoder.state_dict().items()}
+    jobs = []
+    with WeightChannel.from_state_dict(decoders) as channel:
+        process = LearnerProcess("unused", channel, LearnerSettings(online=config))
+        for i, frame in enumerate(frames):  # never started: only the main process's side
+            process.offer(frame, i)
+            job = process._pending
+            if job is not None and (not jobs or jobs[-1].triplet != job.triplet):
+                jobs.append(job)
+    assert len(jobs) >= 3
+    sync, given = Learner(_copy(nets), config), Learner(_copy(nets), config)
+    sync.begin_sequence("s")
+    given.begin_sequence("s")
+    adapted = {r.index: r for r in (sync.step(f, i) for i, f in enumerate(frames)) if r.adapted}
+    for job in jobs:
+        a, b, c = job.triplet
+        assert job.rotations is not None and job.rotations.shape == (2, 3)
+        for (start, end), turn in zip(((a, b), (b, c)), job.rotations, strict=True):
+            dt = frames[end].timestamp_s - frames[start].timestamp_s
+            np.testing.assert_allclose(turn, -omega * dt, atol=1e-9)
+        result = given.adapt_triplet(
+            job.triplet, job.images, job.intrinsics, job.distances_m, job.rotations
+        )
+        expected = adapted[c]
+        assert result.losses == expected.losses and result.losses["rotation"] > 0
+        np.testing.assert_array_equal(result.pose, expected.pose)
+    assert given.updates == sync.updates > 0
+    with pytest.raises(ValueError, match=r"rotations: the gyro loss"):
+        given.adapt_triplet(job.triplet, job.images, job.intrinsics, job.distances_m)
+    with pytest.raises(ValueError, match=r"rotations: expected finite \(2, 3\)"):
+        given.adapt_triplet(
+            job.triplet, job.images, job.intrinsics, job.distances_m, job.rotations[:1]
+        )
 
 
 def _gyro_loss():  # type: ignore[no-untyped-def]
@@ -416,6 +466,29 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
     assert metrics["predictor_backend"] == ("onnxruntime" if ort else "torch")
     assert json.loads((tmp_path / "run" / "run.json").read_text())["predictor_backend"] == "auto"
     assert not mp.active_children()
+
+
+@pytest.mark.slow
+def test_covio_run_async_trains_with_the_gyro_loss(nets: Networks, tmp_path: Path) -> None:
+    """--async --gyro loss+rotation: the learner adapts with the gyro's turns as targets and the
+    predictor takes its rotation from the gyro (the synthetic drive has one)."""
+    from covio.cli import main
+    from covio.evaluation.rundir import read_log
+    from covio.models.checkpoint import save_checkpoint
+
+    save_checkpoint(nets, tmp_path / "ckpt")
+    argv = ["run", "--async", "--rate-hz", "10", "--checkpoint", str(tmp_path / "ckpt")]
+    argv += ["--out", str(tmp_path / "run"), "--update-cycles", "1", "--batch-size", "1"]
+    argv += ["--gyro", "loss+rotation", "--gyro-loss-weight", "0.5", "--no-weights"]
+    argv += ["--lengths-m", "5", "--predictor-backend", "torch", "--drain-s", "30"]
+    assert main([*argv, "synth:forest_road:drive=intersection:frames=16"]) == 0
+    (folder,) = [p for p in (tmp_path / "run").iterdir() if p.is_dir()]
+    metrics = json.loads((folder / "metrics.json").read_text())
+    assert metrics["learner_adapted_steps"] >= 1
+    log = read_log(folder / "log.csv")
+    assert np.isfinite(log["loss"]).any()
+    online = json.loads((tmp_path / "run" / "run.json").read_text())["online"]
+    assert online["gyro"] == "loss+rotation" and online["loss"]["rotation_weight"] == 0.5
 
 
 # ---------------------------------------------------------------------- triplets of the learner

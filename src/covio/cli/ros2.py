@@ -199,12 +199,10 @@ def node_settings(args: argparse.Namespace) -> object:
 
     apply_realtime_defaults(args, asynchronous=True)
     online = learner_config(args)
-    if online.baseline is not None or online.gyro_loss:
+    if online.baseline is not None:
         raise OptionError(
-            "the node runs PoseNet's real-time predictor beside the learner (--gyro rotation "
-            "included, with --gyro-source): the baselines and the gyro loss (--gyro loss, "
-            "loss+rotation) run only in covio adapt / covio run "
-            f"(got --mode {args.mode} --gyro {args.gyro})"
+            "the node runs PoseNet's real-time predictor beside the learner: the baselines run "
+            f"only in covio adapt / covio run (got --mode {args.mode})"
         )
     if args.no_learner:
         online = dataclasses.replace(online, adapt=False)

@@ -127,11 +127,10 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         args.predictor_device = device
     predictor_device = resolve_device_option(args, "predictor_device")
     online = learner_config(args)
-    if online.baseline is not None or online.gyro_loss:
+    if online.baseline is not None:
         raise OptionError(
-            "--async runs PoseNet's predictor beside the learner (--gyro rotation included): "
-            "the baselines and the gyro loss (--gyro loss, loss+rotation) run synchronously "
-            f"(got --mode {args.mode} --gyro {args.gyro}; drop --async)"
+            "--async runs PoseNet's predictor beside the learner: the baselines run "
+            f"synchronously (got --mode {args.mode}; drop --async)"
         )
     networks = load_checkpoint(args.checkpoint)
     sequences = open_sequences(

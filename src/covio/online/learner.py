@@ -202,6 +202,7 @@ class Learner:
         images: np.ndarray,
         intrinsics: np.ndarray,
         distances_m: tuple[float, float] | np.ndarray,
+        rotations: np.ndarray | None = None,
     ) -> StepResult:
         """One update step on a triplet gated by the caller (the asynchronous learner's step).
 
@@ -218,14 +219,29 @@ class Learner:
                 resolution.
             distances_m: ``(2,)`` IMU distances in metres ``t−2 → t−1`` and ``t−1 → t``, as
                 the gate measured them (the velocity loss's targets).
+            rotations: ``(2, 3)`` the gyro's rotations of the same pairs (axis-angle, radians,
+                the rotation of ``T_cur_prev``): the gyro loss's targets, needed where
+                ``config.gyro_loss`` (a :class:`ValueError` without them), ignored otherwise.
 
         Returns:
             the result for frame ``t``: ``pose`` is ``T_t_{t−1}`` (see ``pose_from``),
             ``T_world_cam`` the unchanged trajectory pose, ``distance_m`` the ``t−1 → t`` one.
         """
         start = time.perf_counter()
+        if self.config.gyro_loss and rotations is None:
+            raise ValueError(
+                f"adapt_triplet (frames {tuple(indices)}): rotations: the gyro loss "
+                f"(gyro={self.config.gyro!r}) needs the gyro's rotation of both pairs"
+            )
         self._history = triplet_from_arrays(
-            indices, images, intrinsics, distances_m, self.height, self.width, self.device
+            indices,
+            images,
+            intrinsics,
+            distances_m,
+            self.height,
+            self.width,
+            self.device,
+            rotations if self.config.gyro_loss else None,
         )
         result = StepResult(
             index=self._history[2].index,

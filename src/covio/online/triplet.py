@@ -74,6 +74,7 @@ def triplet_from_arrays(
     height: int,
     width: int,
     device: torch.device,
+    rotations: np.ndarray | None = None,
 ) -> list[KeptFrame]:
     """A triplet gated by the caller, checked, as the history ``[t−2, t−1, t]``.
 
@@ -86,6 +87,9 @@ def triplet_from_arrays(
         distances_m: ``(2,)`` IMU distances in metres ``t−2 → t−1`` and ``t−1 → t``.
         height, width: the network resolution.
         device: where the image tensors go.
+        rotations: ``(2, 3)`` the gyro's rotations of the pairs ``t−2 → t−1`` and ``t−1 → t``
+            (axis-angle, radians, PoseNet's convention: the rotation of ``T_cur_prev``), the
+            gyro loss's targets; ``None``: none (the frames carry no ``gyro_rotation``).
 
     Raises:
         ValueError: naming the frames and the argument that does not fit.
@@ -108,11 +112,22 @@ def triplet_from_arrays(
     gaps = np.asarray(distances_m, dtype=np.float64)
     if gaps.shape != (2,) or not np.all(np.isfinite(gaps)) or np.any(gaps < 0):
         raise ValueError(f"{where}: distances_m: expected 2 finite values >= 0, got {gaps}")
-    # Frame t−2's own gate distance is never trained on: NaN, not a made-up value.
+    gyro: list[np.ndarray | None] = [None, None, None]
+    if rotations is not None:
+        turns = np.asarray(rotations, dtype=np.float64)
+        if turns.shape != (2, 3) or not np.all(np.isfinite(turns)):
+            raise ValueError(f"{where}: rotations: expected finite (2, 3), got {turns}")
+        gyro = [np.full(3, math.nan), turns[0].copy(), turns[1].copy()]
+    # Frame t−2's own gate distance (and gyro turn) is never trained on: NaN, not made up.
     return [
-        KeptFrame(i, np.ascontiguousarray(image), image_to_tensor(image).to(device), k, d)
-        for i, image, k, d in zip(
-            index, images, np.array(K), (math.nan, float(gaps[0]), float(gaps[1])), strict=True
+        KeptFrame(i, np.ascontiguousarray(image), image_to_tensor(image).to(device), k, d, g)
+        for i, image, k, d, g in zip(
+            index,
+            images,
+            np.array(K),
+            (math.nan, float(gaps[0]), float(gaps[1])),
+            gyro,
+            strict=True,
         )
     ]
 

@@ -43,6 +43,7 @@ import torch
 
 from covio.data.frame import Frame
 from covio.data.gating import DistanceGate
+from covio.inertial import RotationIntegrator, so3_log
 from covio.models.bundle import Networks
 from covio.models.checkpoint import load_checkpoint
 from covio.online import Learner, OnlineConfig
@@ -130,6 +131,7 @@ class _KeptFrame:
     image: np.ndarray  # (H, W, 3) uint8
     intrinsics: np.ndarray  # (3, 3) pixels
     distance_m: float  # IMU distance from the previous kept frame
+    gyro_rotation: np.ndarray | None = None  # (3,) the gyro's turn since then (gyro loss)
 
 
 # ---------------------------------------------------------------------- messages
@@ -143,6 +145,7 @@ class _Job:
     distances_m: tuple[float, float]  # t−2 → t−1, t−1 → t
     skipped_before: int
     waited_s: float
+    rotations: np.ndarray | None = None  # (2, 3) the gyro's turns of the same pairs (gyro loss)
 
 
 @dataclass(frozen=True)
@@ -208,7 +211,9 @@ def _learner_main(
                 break
             job: _Job = message
             start = time.perf_counter()
-            result = learner.adapt_triplet(job.triplet, job.images, job.intrinsics, job.distances_m)
+            result = learner.adapt_triplet(
+                job.triplet, job.images, job.intrinsics, job.distances_m, job.rotations
+            )
             if settings.extra_delay_s > 0:
                 time.sleep(settings.extra_delay_s)
             published_version = None
@@ -282,6 +287,8 @@ class LearnerProcess:
         self.exitcode: int | None = None
         self.pid: int | None = None
         self.gate = DistanceGate(settings.online.min_distance_m)
+        # The gyro loss's targets: the gyro integrated between kept frames, on every frame.
+        self.rotations = RotationIntegrator() if settings.online.gyro_loss else None
         self.frames = 0
         self.kept_distances_m: dict[int, float] = {}
         self.triplets = 0
@@ -416,12 +423,18 @@ class LearnerProcess:
                 f"{self.resolution[1]}, 3) at network resolution, got {image.dtype} {image.shape}"
             )
         decision = self.gate.offer(frame)
+        if self.rotations is not None:
+            self.rotations.offer(frame)
         self.frames += 1
         if not decision.keep:
             return False
         image = np.ascontiguousarray(image)
+        gyro = None
+        if self.rotations is not None:  # R_cur_prev as axis-angle, as the synchronous learner
+            rotation = self.rotations.take()
+            gyro = so3_log(rotation.T) if self._kept else np.full(3, math.nan)
         kept = _KeptFrame(
-            int(index), image, np.asarray(frame.intrinsics, np.float64), decision.distance_m
+            int(index), image, np.asarray(frame.intrinsics, np.float64), decision.distance_m, gyro
         )
         self.kept_distances_m[kept.index] = kept.distance_m
         self._kept = [*self._kept[-2:], kept]
@@ -435,6 +448,9 @@ class LearnerProcess:
             distances_m=(centre.distance_m, current.distance_m),
             skipped_before=0,
             waited_s=0.0,
+            rotations=None
+            if centre.gyro_rotation is None or current.gyro_rotation is None
+            else np.stack([centre.gyro_rotation, current.gyro_rotation]),
         )
         with self._cond:
             self.triplets += 1

@@ -86,12 +86,10 @@ class RealtimeConfig:
         if unknown:
             raise ValueError(f"publish_parts: unknown {sorted(unknown)}; parts: {Networks.PARTS}")
         online = self.learner.online
-        if online.baseline is not None or online.gyro_loss:
+        if online.baseline is not None:
             raise ValueError(
-                "the real-time predictor runs PoseNet (with gyro='rotation', PoseNet's direction "
-                "with the gyro's rotation); the baselines and the gyro loss run in the "
-                f"synchronous learner only (got baseline={online.baseline!r}, "
-                f"gyro={online.gyro!r})"
+                "the real-time predictor runs PoseNet; the baselines run in the synchronous "
+                f"learner only (got baseline={online.baseline!r})"
             )
 
 

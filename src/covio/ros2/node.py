@@ -15,10 +15,11 @@ Subscribes (topic names are parameters):
   ``angular_velocity`` of ``sensor_msgs/Imu`` on ``gyro_topic`` in the IMU's axes, turned into
   the base's by ``imu_to_base`` (``qx qy qz qw``), or ``twist``, the angular part of the speed
   messages (the base's axes); either is turned into the camera's by ``camera_to_base``. An
-  image then waits for both streams (:mod:`covio.ros2.pairing`). ``gyro`` (``off`` /
-  ``rotation``) says what the predictor does with it: ``rotation``, each pose's rotation from
-  the integrated gyro and its length from the IMU distance, PoseNet's direction (the
-  asynchronous predictor's ``gyro_rotation``).
+  image then waits for both streams (:mod:`covio.ros2.pairing`). ``gyro`` says what is done
+  with it: ``rotation``, each pose's rotation from the integrated gyro and its length from the
+  IMU distance, PoseNet's direction (the asynchronous predictor's ``gyro_rotation``); ``loss``,
+  the learner's gyro rotation loss on PoseNet's rotation (its targets integrated in the node's
+  process between kept frames); ``loss+rotation``, both.
 
 Each image is paired with the speed by stamp (:mod:`covio.ros2.pairing`), goes through the
 predictor (PoseNet, every frame, the latest published weights) and, unless ``adapt`` is off,
@@ -170,13 +171,12 @@ class NodeSettings:
             raise ValueError(f"speed_type: twist or odometry, got {self.speed_type!r}")
         if self.gyro_source not in GYRO_SOURCES:
             raise ValueError(f"gyro_source: one of {GYRO_SOURCES}, got {self.gyro_source!r}")
-        if self.online.gyro_loss or self.online.baseline is not None:
+        if self.online.baseline is not None:
             raise ValueError(
-                "the node runs PoseNet's real-time predictor: gyro 'off' or 'rotation' (the gyro "
-                f"loss and the baselines run in covio adapt / covio run; got gyro="
-                f"{self.online.gyro!r}, baseline={self.online.baseline!r})"
+                "the node runs PoseNet's real-time predictor: the baselines run in covio adapt / "
+                f"covio run (got baseline={self.online.baseline!r})"
             )
-        if self.online.gyro_rotation and not self.gyro_source:
+        if self.online.uses_gyro and not self.gyro_source:
             raise ValueError(
                 f"gyro={self.online.gyro!r} needs a gyro: gyro_source imu (sensor_msgs/Imu on "
                 "gyro_topic) or twist (the speed messages' angular velocity)"
