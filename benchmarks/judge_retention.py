@@ -7,12 +7,16 @@ seeds; eligible only with online t_err ≤ 1.25 × no-replay's on each domain, i
 the default, and issue 25's targets read off the same tables. ``buffer``: the buffer experiment
 (``buffer25.yaml``) → whether the buffer is full within the first domain in every seed, and
 whether the diversity policy retains better than FIFO and reservoir by more than the seeds'
-spread. Each writes its verdict with every number it used and the tables' provenance (model
+spread. ``next``: the next round (``next.yaml``, seeds 7–11, every mode with the IMU's length)
+→ RULE.md "Next round": the candidate becomes the default only if it meets conditions (1)–(4),
+and ``--pose-length imu`` alone only if the paper's CoVIO with it meets (1) and (2). Each
+writes its verdict with every number it used and the tables' provenance (model
 sha256, commits, machines, dates).
 
     .venv/bin/python benchmarks/judge_retention.py select OUT_SELECT [OUT_ROUND2 ...] --out v.json
     .venv/bin/python benchmarks/judge_retention.py confirm OUT_CONFIRM --winner NAME --out v.json
     .venv/bin/python benchmarks/judge_retention.py buffer OUT_BUFFER --out v.json
+    .venv/bin/python benchmarks/judge_retention.py next OUT_NEXT --winner NAME --out v.json
 """
 
 from __future__ import annotations
@@ -141,6 +145,40 @@ def confirm(t_err: dict[str, Any], quality: dict[str, Any], winner: str) -> dict
     return {"winner": winner, "becomes_default": bool(default), "rows": report}
 
 
+def next_round(t_err: dict[str, Any], quality: dict[str, Any], winner: str) -> dict[str, Any]:
+    """RULE.md "Next round" on its tables (every row with the IMU's length): the candidate
+    ``winner`` becomes the default only if (1) its night_city-after-all t_err is at most
+    only-source's in the mean and in at least 4 of 5 seeds, (2) its mean RQ_trans >= 0, (3) its
+    online t_err is at most 1.25 × no-replay's on each domain in the mean, and (4) its mean
+    night_city-after-all t_err is below the paper CoVIO's; ``--pose-length imu`` alone becomes
+    the default only if the paper's CoVIO (with it) meets (1) and (2)."""
+    verdict = confirm(t_err, quality, winner)
+    rows = verdict["rows"]
+    conditions = {}
+    for row, r in rows.items():
+        conditions[row] = {
+            "1_after_all_not_worse_than_only_source": bool(
+                r["mean_after_all_first"] <= r["mean_only_source_first"]
+                and r["seeds_not_worse_than_only_source"] >= math.ceil(0.8 * r["seeds"])
+            ),
+            "2_mean_RQ_trans_at_least_0": bool(r["mean_RQ_trans"] >= 0),
+            "3_online_within_1.25x_no_replay": bool(r["online"]["pass"]),
+        }
+    win = conditions[winner]
+    below = rows[winner]["mean_after_all_first"] < rows[PAPER]["mean_after_all_first"]
+    win["4_below_paper_covio_after_all"] = bool(winner != PAPER and below)
+    paper = conditions[PAPER]
+    return {
+        "winner": winner,
+        "conditions": conditions,
+        "candidate_becomes_default": all(win.values()),
+        "pose_length_imu_becomes_default": bool(
+            paper["1_after_all_not_worse_than_only_source"] and paper["2_mean_RQ_trans_at_least_0"]
+        ),
+        "rows": rows,
+    }
+
+
 def _std(values: np.ndarray) -> float:
     """The sample standard deviation over the seeds (ddof = 1, as the tables' ± is)."""
     return float(np.std(values, ddof=1)) if values.size >= 2 else math.nan
@@ -183,7 +221,7 @@ def buffer(t_err: dict[str, Any], buffers: dict[str, Any]) -> dict[str, Any]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("step", choices=["select", "confirm", "buffer"])
+    parser.add_argument("step", choices=["select", "confirm", "buffer", "next"])
     parser.add_argument(
         "experiment",
         type=Path,
@@ -191,7 +229,7 @@ def main() -> int:
         help="the experiment's --out folder (select: "
         "several rounds on the same drives and seeds, merged)",
     )
-    parser.add_argument("--winner", help="confirm: the selected variant's name")
+    parser.add_argument("--winner", help="confirm, next: the candidate variant's name")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     t_err = merge([_table(folder, "t_err") for folder in args.experiment])
@@ -201,9 +239,10 @@ def main() -> int:
         verdict = buffer(t_err, merge([_table(folder, "buffer") for folder in args.experiment]))
     else:
         if not args.winner:
-            parser.error("confirm needs --winner")
+            parser.error(f"{args.step} needs --winner")
         quality = merge([_table(folder, "quality") for folder in args.experiment])
-        verdict = confirm(t_err, quality, args.winner)
+        judge = confirm if args.step == "confirm" else next_round
+        verdict = judge(t_err, quality, args.winner)
     verdict = {"step": args.step, **verdict, "provenance": t_err.get("provenance")}
     args.out.write_text(json.dumps(verdict, indent=2) + "\n")
     print(json.dumps(verdict, indent=2))

@@ -97,6 +97,28 @@ def test_confirm_the_targets_by_hand() -> None:
     assert judge.confirm(t_err, quality, "win")["rows"]["win"]["target_retention"] is False
 
 
+def test_next_round_needs_all_four_conditions_by_hand() -> None:
+    judge = _module()
+    # Four of five seeds ≤ 5 (mean 4.6), RQ mean 0.004 ≥ 0, online 1.1/1.2 ≤ 1.25 × 1.0,
+    # 4.6 < the paper's 20: the candidate becomes the default; the paper's CoVIO (20 > 5) does
+    # not meet (1), so the IMU length alone does not.
+    t_err, quality = _confirm_tables([4.0, 5.0, 3.0, 4.0, 7.0], [0.01, 0.0, 0.02, 0.01, -0.02])
+    verdict = judge.next_round(t_err, quality, "win")
+    assert verdict["conditions"]["win"] == {
+        "1_after_all_not_worse_than_only_source": True,
+        "2_mean_RQ_trans_at_least_0": True,
+        "3_online_within_1.25x_no_replay": True,
+        "4_below_paper_covio_after_all": True,
+    }
+    assert verdict["candidate_becomes_default"] is True
+    assert verdict["pose_length_imu_becomes_default"] is False
+    # A negative mean RQ_trans alone (−0.004) keeps the paper's default.
+    t_err, quality = _confirm_tables([4.0, 5.0, 3.0, 4.0, 7.0], [0.01, 0.0, 0.0, -0.01, -0.02])
+    verdict = judge.next_round(t_err, quality, "win")
+    assert verdict["conditions"]["win"]["2_mean_RQ_trans_at_least_0"] is False
+    assert verdict["candidate_becomes_default"] is False
+
+
 def test_the_script_writes_the_verdict_with_the_tables_provenance(tmp_path: Path) -> None:
     table = _table(SELECT, "retention-select_t_err")
     table["provenance"] = {"models": [{"file": "m.covz", "sha256": "ab"}], "dates": ["d"]}
