@@ -4,6 +4,7 @@ cached by the encoder's weights, and clear choices and errors where it cannot ru
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -110,6 +111,25 @@ def test_the_exported_graph_is_cached_by_the_encoders_weights(private_cache: Pat
     assert sorted(p.name for p in (private_cache / "onnx").iterdir()) == sorted(
         {first.path.name, other.path.name}
     )  # no temporary files left behind
+
+
+def test_an_unwritable_cache_exports_into_a_temporary_folder(
+    monkeypatch: pytest.MonkeyPatch, private_cache: Path
+) -> None:
+    import covio.export.pose_encoder as pose_encoder
+
+    real = pose_encoder.atomic_write
+
+    def refuse_the_cache(path: Path, write):  # type: ignore[no-untyped-def]
+        if Path(path).is_relative_to(private_cache):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path, write)
+
+    monkeypatch.setattr(pose_encoder, "atomic_write", refuse_the_cache)
+    encoder = pose_encoder.OnnxPoseEncoder(_nets(0).pose_encoder, H, W)
+    assert encoder.exported and not encoder.path.is_relative_to(private_cache)
+    assert encoder.path.is_file() and encoder.max_abs_error <= 1e-4
+    shutil.rmtree(encoder.path.parent)
 
 
 def test_a_fresh_export_that_does_not_match_pytorch_is_refused(

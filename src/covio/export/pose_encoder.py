@@ -8,7 +8,8 @@ PyTorch, where the learner's published weights are swapped in between frames.
 :class:`OnnxPoseEncoder` exports the encoder once (``torch.onnx.export(dynamo=True)``, batch 1,
 float32) into covio's cache folder (:func:`covio.io.cache_dir` ``/onnx/``), named by a hash of
 the encoder's weights, the resolution, the opset and the torch and covio versions, written
-atomically; a later predictor with the same encoder loads the file in a fraction of a second.
+atomically (where that folder cannot be written, into a private temporary folder, with a
+warning); a later predictor with the same encoder loads the file in a fraction of a second.
 Every load is checked against PyTorch on a seeded random pair (largest absolute difference of
 the features at most ``TOLERANCE`` times their largest magnitude); a cached file that fails to
 load or to match is exported again, and a fresh export that does not match raises
@@ -24,6 +25,7 @@ import copy
 import hashlib
 import importlib.util
 import logging
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -154,7 +156,13 @@ class OnnxPoseEncoder:
         except Exception as exc:  # the exporter's own error types
             raise OnnxExportError(f"exporting PoseNet's encoder to ONNX failed: {exc}") from exc
         assert program is not None
-        atomic_write(self.path, lambda tmp: program.save(str(tmp), external_data=False))
+        try:
+            atomic_write(self.path, lambda tmp: program.save(str(tmp), external_data=False))
+        except OSError as exc:  # the cache folder cannot be written: a private temporary one
+            folder = Path(tempfile.mkdtemp(prefix="covio-onnx-"))
+            log.warning("%s: cannot write the ONNX cache (%s); using %s", self.path, exc, folder)
+            self.path = folder / self.path.name
+            atomic_write(self.path, lambda tmp: program.save(str(tmp), external_data=False))
         self.exported = True
         self.export_seconds = time.perf_counter() - start
 
