@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 import os
 import shutil
 import subprocess
@@ -603,3 +604,75 @@ def test_a_run_from_shipped_records_which_file_that_was(one_epoch: Run, tmp_path
     assert meta["metadata"]["init_from_file"] == SHIPPED
     plain = json.loads((one_epoch.path / "checkpoints" / "epoch_001" / "covio.json").read_text())
     assert "init_from_file" not in plain["metadata"]
+
+
+def test_motion_bins_by_hand() -> None:
+    from covio.pretrain.data import motion_bin
+
+    # speed edges 0.3 / 0.8 / 1.5 / 2.5 m, turn edges 0.3 / 1 / 2.5 degrees: 5 × 4 bins
+    assert motion_bin(0.1, None) == 0 and motion_bin(0.1, 0.1) == 0
+    assert motion_bin(0.3, 0.0) == 4  # an edge belongs to the bin above it
+    assert motion_bin(1.0, 3.0) == 2 * 4 + 3
+    assert motion_bin(3.0, 0.5) == 4 * 4 + 1
+
+
+def test_balanced_order_gives_every_occupied_bin_an_equal_share() -> None:
+    from covio.pretrain.data import balanced_order
+
+    bins = [3] * 90 + [7] * 10  # a common bin and a rare one
+    order = balanced_order(bins, 2000, seed=1)
+    assert len(order) == 2000 and order == balanced_order(bins, 2000, seed=1)
+    assert order != balanced_order(bins, 2000, seed=2)
+    rare = [i for i in order if i >= 90]
+    assert 0.45 < len(rare) / len(order) < 0.55  # uniform over the two bins, not 10 %
+    # a bin's triplets in shuffled cycles: every 10 draws of the rare bin are all of its 10
+    for start in range(0, len(rare) - 9, 10):
+        assert sorted(rare[start : start + 10]) == list(range(90, 100))
+    assert balanced_order([], 5, seed=0) == []
+
+
+def _turning_sequence(gyro: bool, poses: bool):  # type: ignore[no-untyped-def]
+    """10 Hz, 5 m/s, a constant turn of 0.2 rad/s about the camera's y axis (yaw)."""
+    from covio.data.frame import Frame, FrameList, Imu
+    from covio.inertial import so3_exp
+
+    omega = np.array([0.0, 0.2, 0.0])
+    K = np.array([[50.0, 0, 32], [0, 50.0, 32], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    frames = []
+    for i in range(8):
+        t = i / 10
+        ts = t - np.arange(10)[::-1] / 100 if i else np.array([0.0])
+        imu = Imu(ts, np.full(ts.size, 5.0), np.tile(omega, (ts.size, 1)) if gyro else None)
+        pose = np.eye(4)
+        pose[:3, :3] = so3_exp(omega * t)
+        pose[:3, 3] = [0.0, 0.0, 5.0 * t]
+        image = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
+        frames.append(Frame(image, t, K, imu, pose=pose if poses else None))
+    return FrameList(frames, "turning")
+
+
+def test_the_triplets_motion_bins_take_the_turn_from_the_gyro_or_the_poses() -> None:
+    from covio.pretrain import TripletDataset
+    from covio.pretrain.data import motion_bin
+
+    turn = np.degrees(0.2 * 0.1)  # 1.15 degrees per pair: the 1–2.5 bin
+    for gyro, poses in ((True, False), (False, True), (True, True)):
+        dataset = TripletDataset([_turning_sequence(gyro, poses)], 64, 64)
+        assert len(dataset) == 6
+        for triplet in dataset.triplets:
+            assert triplet.turn_deg == pytest.approx(turn, rel=1e-6)
+        assert dataset.motion_bins == [motion_bin(0.5, turn)] * 6 == [1 * 4 + 2] * 6
+    unknown = TripletDataset([_turning_sequence(False, False)], 64, 64)
+    assert {t.turn_deg for t in unknown.triplets} == {None}
+    assert unknown.motion_bins == [1 * 4 + 0] * 6
+
+
+def test_a_balanced_run_trains_and_refuses_an_unknown_balance(tmp_path: Path) -> None:
+    config = dataclasses.replace(TINY, balance="motion")
+    nets = pretrain(config, tmp_path / "run", progress=False)
+    assert all(torch.isfinite(v).all() for v in nets.state_dict().values() if v.is_floating_point())
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert stored["balance"] == "motion"
+    with pytest.raises(ValueError, match="balance: one of"):
+        PretrainConfig(balance="speed")

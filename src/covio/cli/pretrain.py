@@ -56,6 +56,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="drive presets of the synthetic sequences (covio synth --list): the i-th seed of "
         "every domain is driven as the (i mod count)-th drive (default: each domain's own)",
     )
+    parser.add_argument(
+        "--balance",
+        choices=["none", "motion"],
+        default=d.balance,
+        help="each epoch's order: none (a shuffle, the paper's) or motion (every speed × turn "
+        "bin of the triplets equally likely; see PretrainConfig.balance)",
+    )
     parser.add_argument("--height", type=int, default=d.height)
     parser.add_argument("--width", type=int, default=d.width)
     parser.add_argument(
@@ -249,6 +256,7 @@ def run(args: argparse.Namespace) -> int:
             pose_warmup_steps=args.pose_warmup_steps,
             still_pairs=args.still_pairs,
             drives=tuple(args.drives),
+            balance=args.balance,
         )
         config.model_config()
     if args.resume and (args.out / "config.json").exists():

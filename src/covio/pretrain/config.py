@@ -11,6 +11,8 @@ from covio.accel import Precision, check_precision_name
 from covio.losses import LossConfig
 from covio.models.bundle import ModelConfig
 
+BALANCES = ("none", "motion")
+
 __all__ = ["PretrainConfig"]
 
 
@@ -96,6 +98,14 @@ class PretrainConfig:
             domain is driven at every speed and through every kind of turn when there are at
             least as many seeds as drives (a domain's look then tells nothing about its motion).
             ``()``: each domain's own drive (default).
+        balance: how each epoch orders the triplets: ``"none"`` (default, the paper's: a
+            shuffle of all of them) or ``"motion"``: drawn so that every occupied motion bin is
+            equally likely (:func:`covio.pretrain.data.balanced_order`; bins of metres per pair
+            at 0.3 / 0.8 / 1.5 / 2.5 and of degrees of turn per pair at 0.3 / 1 / 2.5, the turn
+            from the gyro where the source has one, else from its ground-truth poses), as many
+            draws as triplets. Uniform drawing leaves sharp turns and creeping a few per cent of
+            the steps; balanced, each bin gets its share, its triplets repeated within the epoch
+            where it has few.
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -131,9 +141,12 @@ class PretrainConfig:
     pose_warmup_steps: int = 500
     still_pairs: bool = False
     drives: tuple[str, ...] = ()
+    balance: str = "none"
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
+        if self.balance not in BALANCES:
+            raise ValueError(f"balance: one of {BALANCES}, got {self.balance!r}")
         if self.drives:
             from covio.synth import load_drive
 

@@ -18,7 +18,12 @@ from covio.data.resize import resize_frame
 from covio.inertial import RotationIntegrator, so3_log
 from covio.pretrain.config import PretrainConfig
 
-__all__ = ["TripletDataset", "synthetic_sequences"]
+__all__ = ["SPEED_EDGES_M", "TURN_EDGES_DEG", "TripletDataset", "balanced_order", "motion_bin"]
+
+# The motion bins of ``PretrainConfig.balance = "motion"``: metres per pair (creeping, slow,
+# city, fast, highway at 10 Hz) and degrees of turn per pair (straight, gentle, curve, sharp).
+SPEED_EDGES_M = (0.3, 0.8, 1.5, 2.5)
+TURN_EDGES_DEG = (0.3, 1.0, 2.5)
 
 
 @dataclass
@@ -26,6 +31,36 @@ class _Triplet:
     frames: tuple[Frame, Frame, Frame]
     distances_m: tuple[float, float]
     rotations: np.ndarray | None  # (2, 3) the gyro's, PoseNet's convention
+    turn_deg: float | None = None  # mean turn of its two pairs (the gyro's, else the poses')
+
+
+def motion_bin(distance_m: float, turn_deg: float | None) -> int:
+    """The motion bin of a pair: ``speed bin × (len(TURN_EDGES_DEG) + 1) + turn bin``, the turn
+    bin 0 where the turn is unknown (``None``)."""
+    speed = int(np.searchsorted(SPEED_EDGES_M, distance_m, side="right"))
+    turn = 0 if turn_deg is None else int(np.searchsorted(TURN_EDGES_DEG, turn_deg, side="right"))
+    return speed * (len(TURN_EDGES_DEG) + 1) + turn
+
+
+def balanced_order(bins: Sequence[int], count: int, seed: int) -> list[int]:
+    """``count`` indices of triplets whose motion bins are ``bins``, drawn so that every
+    occupied bin is equally likely (a bin uniformly, then its triplets in a shuffled cycle:
+    no triplet of a bin again before all of that bin's were drawn); seeded, deterministic."""
+    rng = np.random.default_rng(seed)
+    groups: dict[int, list[int]] = {}
+    for index, b in enumerate(bins):
+        groups.setdefault(int(b), []).append(index)
+    if not groups:
+        return []
+    occupied = sorted(groups)
+    cycles: dict[int, list[int]] = {b: [] for b in occupied}
+    order = []
+    for b in rng.choice(occupied, size=count):
+        cycle = cycles[int(b)]
+        if not cycle:
+            cycle.extend(rng.permutation(groups[int(b)]).tolist())
+        order.append(cycle.pop())
+    return order
 
 
 class TripletDataset:
@@ -38,7 +73,9 @@ class TripletDataset:
     steps between (see :attr:`PretrainConfig.strides`). With ``gyro`` each triplet also carries
     the gyro's rotation of its two pairs, integrated over every frame between (the gyro rotation
     loss's targets; :attr:`TripletBatch.rotations`). ``dataset[i]`` is a :class:`TripletBatch`
-    of one.
+    of one. :attr:`motion_bins` gives each triplet's motion bin (:func:`motion_bin` of its mean
+    pair distance and mean pair turn: the gyro's where the frames have one, else the
+    ground-truth poses', else unknown) for :func:`balanced_order`.
 
     Raises:
         covio.data.DataError: with ``gyro``, naming the sequence, frame and field, where a
@@ -64,12 +101,19 @@ class TripletDataset:
             skipped: list[tuple[int, str]] = []
             frames = iter_frames(seq, skip_bad_frames=skip_bad_frames, skipped=skipped)
             integrator = RotationIntegrator() if gyro else None
-            kept = []
+            turning = RotationIntegrator()  # the turn of each pair, for the motion bins
+            kept: list[tuple[Frame, float]] = []
             # ``R_prevkept_cur`` of every kept frame: the gyro over all frames since the last.
             turns: list[np.ndarray] = []
+            angles: list[float | None] = []
             for _, frame, distance in gate_sequence(
-                _integrated(frames, integrator, seq.name), min_distance_m
+                _turning(_integrated(frames, integrator, seq.name), turning), min_distance_m
             ):
+                if kept:
+                    angles.append(_turn_deg(turning, kept[-1][0], frame))
+                else:
+                    turning.take()  # the first kept frame starts the count
+                    angles.append(None)
                 kept.append((resize_frame(frame, height, width), distance))
                 if integrator is not None:
                     turns.append(integrator.take())
@@ -86,11 +130,21 @@ class TripletDataset:
                                 _pair_rotation(turns[k + 1 : k + stride + 1]),
                             ]
                         )
+                    pair_turns = [
+                        _sum_or_none(angles[k - stride + 1 : k + 1]),
+                        _sum_or_none(angles[k + 1 : k + stride + 1]),
+                    ]
+                    turn = (
+                        None
+                        if pair_turns[0] is None or pair_turns[1] is None
+                        else (pair_turns[0] + pair_turns[1]) / 2
+                    )
                     self.triplets.append(
                         _Triplet(
                             (kept[k - stride][0], kept[k][0], kept[k + stride][0]),
                             (before, after),
                             rotations,
+                            turn,
                         )
                     )
         if not self.triplets:
@@ -100,6 +154,11 @@ class TripletDataset:
 
     def __len__(self) -> int:
         return len(self.triplets)
+
+    @property
+    def motion_bins(self) -> list[int]:
+        """Each triplet's :func:`motion_bin` (mean pair distance, mean pair turn)."""
+        return [motion_bin(sum(t.distances_m) / 2, t.turn_deg) for t in self.triplets]
 
     def __getitem__(self, index: int) -> TripletBatch:
         if index not in self._cache:
@@ -134,6 +193,31 @@ def _integrated(
                     field=error.field,
                 ) from error
         yield frame
+
+
+def _turning(frames: Iterator[Frame], turning: RotationIntegrator) -> Iterator[Frame]:
+    """The frames, each offered to ``turning`` where it has a gyro (the motion bins' turns)."""
+    for frame in frames:
+        if frame.imu.angular_velocity_radps is not None:
+            turning.offer(frame)
+        yield frame
+
+
+def _turn_deg(turning: RotationIntegrator, previous: Frame, frame: Frame) -> float | None:
+    """Degrees turned from the kept frame ``previous`` (already resized: its pose is kept) to
+    ``frame``: the gyro's where ``frame`` has one, else the ground-truth poses', else None."""
+    rotation = turning.take()
+    if frame.imu.angular_velocity_radps is not None:
+        return float(np.degrees(np.linalg.norm(so3_log(rotation))))
+    if previous.pose is not None and frame.pose is not None:
+        relative = np.linalg.inv(np.asarray(previous.pose)) @ np.asarray(frame.pose)
+        return float(np.degrees(np.linalg.norm(so3_log(relative[:3, :3]))))
+    return None
+
+
+def _sum_or_none(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return float(sum(known)) if len(known) == len(values) else None
 
 
 def _pair_rotation(turns: list[np.ndarray]) -> np.ndarray:

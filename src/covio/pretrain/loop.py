@@ -23,7 +23,7 @@ from covio.models.bundle import Networks
 from covio.models.checkpoint import SHIPPED_NAME, load_checkpoint, save_checkpoint
 from covio.models.state_dicts import CheckpointError
 from covio.pretrain.config import PretrainConfig
-from covio.pretrain.data import TripletDataset, synthetic_sequences
+from covio.pretrain.data import TripletDataset, balanced_order, synthetic_sequences
 from covio.pretrain.distributed import (
     broadcast_buffers,
     gather_objects,
@@ -287,10 +287,15 @@ def _train_epoch(run: _Run, model: nn.Module, epoch: int, steps: int, writer: An
 
     config = run.config
     model.train()
-    # Same permutation on every rank (seeded by epoch), then a disjoint share per rank.
-    order = torch.randperm(
-        len(run.dataset), generator=torch.Generator().manual_seed(config.seed * 100003 + epoch)
-    ).tolist()
+    # Same order on every rank (seeded by epoch), then a disjoint share per rank.
+    if config.balance == "motion":
+        order = balanced_order(
+            run.dataset.motion_bins, len(run.dataset), config.seed * 100003 + epoch
+        )
+    else:
+        order = torch.randperm(
+            len(run.dataset), generator=torch.Generator().manual_seed(config.seed * 100003 + epoch)
+        ).tolist()
     share = order[run.rank :: run.world]
     bar = tqdm(
         total=steps,
