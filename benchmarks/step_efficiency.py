@@ -9,7 +9,12 @@ Measures, in one run on this machine:
   ``benchmarks/realtime_frontier.py`` — its floating-point work counted by
   ``torch.utils.flop_counter.FlopCounterMode`` (convolutions and matrix products, forward and
   backward; a multiply-add counts 2), its wall time (median of the steps after the first) and
-  so the achieved GFLOP/s and its fraction of the same thread count's ``torch.mm`` rate.
+  so the achieved GFLOP/s and its fraction of the same thread count's ``torch.mm`` rate;
+* the gradient check before each optimiser step (are all the decoders' gradients finite?):
+  covio's one sum per tensor (:func:`covio.online.cycles._all_finite`) against the per-tensor
+  ``isfinite().all()`` it replaced, on gradients of the decoders' shapes (median of 20), and the
+  ``c1 b1`` step once more with the old check put back (``c1 b1, old gradient check``): the
+  ratio of the two steps is taken in this run only.
 
 Written to ``benchmarks/results/step_efficiency.json`` with the provenance record, and printed.
 
@@ -75,6 +80,30 @@ def step_cost(nets: Any, frames: list[Any], online: OnlineConfig, steps: int) ->
     return {"gflop_per_step": round((flops or 0) / 1e9, 2), "seconds_per_step": round(seconds, 3)}
 
 
+def _old_check(tensors: list[torch.Tensor]) -> bool:
+    """The gradient check before covio's one-sum-per-tensor (for the same-run comparison)."""
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+def gradient_check_ms(nets: Any) -> dict[str, float]:
+    from covio.online.cycles import _all_finite
+
+    grads = [torch.randn_like(p) for n, p in nets.named_parameters() if "decoder" in n]
+    out = {}
+    for name, check in (
+        ("one_sum_per_tensor", _all_finite),
+        ("isfinite_all_per_tensor", _old_check),
+    ):
+        check(grads)
+        times = []
+        for _ in range(20):
+            start = time.perf_counter()
+            check(grads)
+            times.append(time.perf_counter() - start)
+        out[name] = round(1e3 * statistics.median(times), 3)
+    return out
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", default="shipped")
@@ -109,7 +138,21 @@ def main() -> int:
                 rows[key] = row
                 mm = peak[precision]
                 print(f"{threads} thread(s) {key}: {row} (mm {mm} GFLOP/s)", flush=True)
-        out["threads"][str(threads)] = {"matmul_gflops": peak, "steps": rows}
+        import covio.online.cycles as cycles
+
+        new_check = cycles._all_finite
+        cycles._all_finite = _old_check  # type: ignore[assignment]
+        try:
+            online = dataclasses.replace(OnlineConfig(), **SETTINGS["c1 b1"])
+            rows["c1 b1, old gradient check"] = step_cost(nets, frames, online, args.steps)
+        finally:
+            cycles._all_finite = new_check  # type: ignore[assignment]
+        print(f"{threads} thread(s) old check: {rows['c1 b1, old gradient check']}", flush=True)
+        out["threads"][str(threads)] = {
+            "matmul_gflops": peak,
+            "steps": rows,
+            "gradient_check_ms": gradient_check_ms(nets),
+        }
     out["provenance"] = provenance(args.checkpoint)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(out, indent=2) + "\n")

@@ -548,3 +548,20 @@ def test_online_config_reads_the_old_flat_form():
         OnlineConfig(replay={"max_size": 3})  # type: ignore[arg-type]
     buffer = config.make_buffer()
     assert buffer.config == config.replay
+
+
+def test_the_gradient_check_finds_every_non_finite_value_by_hand():
+    from covio.online.cycles import _all_finite
+
+    grads = [torch.randn(40, 3), torch.randn(7), torch.zeros(2, 2, 2)]
+    assert _all_finite(grads)
+    for bad in (float("nan"), float("inf"), float("-inf")):
+        for k in range(3):
+            broken = [g.clone() for g in grads]
+            broken[k].view(-1)[-1] = bad
+            assert not _all_finite(broken), (bad, k)
+    # +inf in one tensor and -inf in another do not cancel: each tensor has its own sum
+    assert not _all_finite([torch.tensor([float("inf")]), torch.tensor([float("-inf")])])
+    # a sum beyond float32's range counts as non-finite (documented: a divergent step)
+    assert not _all_finite([torch.full((4,), 3e38)])
+    assert _all_finite([torch.full((4,), 3e37)])
