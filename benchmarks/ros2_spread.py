@@ -7,9 +7,9 @@ behind DDS, pairing and message conversion. This script renders a synthetic driv
 times: one asynchronous run in this process (:func:`covio.realtime.playback.play` at
 ``--rate-hz``) and one node session (``covio ros2 node`` as its own process, the frames
 published at ``--rate-hz`` by :func:`covio.ros2.play.publish_frames`, its ``/covio/odometry``
-collected here and turned back into camera poses). Both use the node's defaults: the real-time
-learner settings (:data:`covio.realtime.defaults.REALTIME_LEARNER`), one torch thread each for
-predictor and learner, ``--predictor-backend auto``.
+collected here and turned back into camera poses). Both use the real-time learner settings
+(:data:`covio.realtime.defaults.REALTIME_LEARNER`, the node's default), one torch thread each
+for predictor and learner, and ``--predictor-backend auto`` (ONNX Runtime where installed).
 
 The rule, fixed before the first run: the node is *within the spread* when each node session's
 t_err lies inside the asynchronous runs' range [min, max] widened by their standard deviation
@@ -110,6 +110,7 @@ def _node_session(
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     command = [sys.executable, "-m", "covio.ros2", "ros2", "node", "--checkpoint", str(checkpoint)]
     command += ["--domain-id", str(domain), "--status-hz", "2", "--depth-hz", "0"]
+    command += ["--predictor-backend", "auto"]
     node_log = tmp / f"node-{n}.log"
     process = subprocess.Popen(
         command, stdout=node_log.open("wb"), stderr=subprocess.STDOUT, env=env

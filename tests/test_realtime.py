@@ -431,6 +431,7 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
     argv = ["run", "--async", "--rate-hz", "10", "--checkpoint", str(tmp_path / "ckpt")]
     argv += ["--out", str(tmp_path / "run"), "--update-cycles", "1", "--batch-size", "2"]
     argv += ["--lengths-m", "5", "10", "--learner-delay-s", "0.5", "synth:sunny_city:frames=24"]
+    argv += ["--predictor-backend", "auto"]
     assert main(argv) == 0
     (folder,) = [p for p in (tmp_path / "run").iterdir() if p.is_dir()]
     for name in (
@@ -459,7 +460,7 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
         assert triplet == kept_frames[p - 2 : p + 1]
     assert np.all(np.diff(log["weights_version"]) >= 0)
     assert "t_err_percent" in metrics
-    # --predictor-backend auto (the default): ONNX Runtime runs the encoder where it is installed
+    # --predictor-backend auto: ONNX Runtime runs the encoder where it is installed
     from covio.export.pose_encoder import unavailable_reason
 
     ort = unavailable_reason() is None

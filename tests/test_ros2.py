@@ -464,15 +464,18 @@ def test_every_socket_of_a_participant_is_on_loopback() -> None:
 def test_node_without_learner_publishes_the_only_source_poses_per_image(
     checkpoint: Path, tmp_path: Path
 ) -> None:
+    from covio.export.pose_encoder import unavailable_reason
     from covio.models.checkpoint import load_checkpoint
     from covio.online import Learner, OnlineConfig
     from covio.ros2.play import open_play_sequence
 
+    # The predictor's ONNX Runtime encoder where it is installed: its poses are PyTorch's too.
+    backend = ["--predictor-backend", "onnxruntime"] if unavailable_reason() is None else []
     got = _session(
         tmp_path,
         "only-source-int",
         _domain(),
-        ["--checkpoint", str(checkpoint), "--no-learner", "--depth-hz", "0"],
+        ["--checkpoint", str(checkpoint), "--no-learner", "--depth-hz", "0", *backend],
         FRAMES,
     )
     sequence = open_play_sequence(SPEC)
@@ -484,10 +487,7 @@ def test_node_without_learner_publishes_the_only_source_poses_per_image(
     status = json.loads(got["status"])
     assert status["images_in"] == FRAMES and status["dropped"] == {}, status
     assert status["learner_status"] == "disabled"
-    from covio.export.pose_encoder import unavailable_reason
-
-    ort = unavailable_reason() is None  # auto: ONNX Runtime where it is installed
-    assert status["predictor_backend"] == ("onnxruntime" if ort else "torch")
+    assert status["predictor_backend"] == ("onnxruntime" if backend else "torch")
     for row, frame, T in zip(odometry, frames, expected, strict=True):
         assert (row[0], row[1]) == stamp_ns(frame.timestamp_s)
         assert row[2:4] == ["odom", "base_link"]

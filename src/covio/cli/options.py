@@ -758,10 +758,10 @@ def add_predictor_backend_option(parser: argparse.ArgumentParser | Any) -> None:
     parser.add_argument(
         "--predictor-backend",
         choices=("auto", "torch", "onnxruntime"),
-        default="auto",
-        help="what runs the predictor's PoseNet encoder: onnxruntime (CPU, fp32; exported once "
-        "into covio's cache folder), torch, or auto (default: onnxruntime where it can run, "
-        "else torch)",
+        default="torch",
+        help="what runs the predictor's PoseNet encoder: torch (default), onnxruntime (CPU, "
+        "fp32; exported once into covio's cache folder) or auto (onnxruntime where it can run, "
+        "else torch); benchmarks/predictor_backend.py chose the default",
     )
 
 

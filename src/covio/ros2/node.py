@@ -152,7 +152,7 @@ class NodeSettings:
     max_wait_s: float = 0.5
     publish_every: int = 1
     learner_threads: int = 1
-    predictor_backend: str = "auto"
+    predictor_backend: str = "torch"
     depth_hz: float = 1.0
     status_hz: float = 1.0
     camera_to_base: tuple[float, ...] = field(default_factory=_default_extrinsic)
