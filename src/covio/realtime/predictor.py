@@ -15,7 +15,8 @@ With ``backend="onnxruntime"`` (``"auto"`` picks it on the CPU in float32 where 
 installed) PoseNet's frozen encoder runs as an ONNX graph in ONNX Runtime
 (:class:`covio.export.pose_encoder.OnnxPoseEncoder`, exported once into covio's cache folder)
 and the pose decoder, the part that learns, stays in PyTorch: the same poses to float32
-rounding, in less time per frame on these CPUs (``benchmarks/predictor_backend.py``).
+rounding; on the project's 2-core CPUs 0.79× PyTorch's time at p50 alone, but no shorter tail
+beside the learner (``benchmarks/predictor_backend.py``), so PyTorch is the default.
 """
 
 from __future__ import annotations
