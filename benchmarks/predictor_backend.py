@@ -141,8 +141,7 @@ def main() -> int:
         ),
     }
     text = json.dumps(results, indent=1) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(args.out, text)
+    atomic_write_text(args.out, text)  # creates the folder
     print(text)
     return 0
 

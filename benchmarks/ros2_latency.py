@@ -124,8 +124,7 @@ def main() -> int:
             if runs["onnxruntime"].get(key) and runs["torch"].get(key)
         }
     text = json.dumps(results, indent=1) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(args.out, text)
+    atomic_write_text(args.out, text)  # creates the folder
     print(text)
     return 0
 

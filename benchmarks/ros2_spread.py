@@ -233,8 +233,7 @@ def main() -> int:
         **runs,
     }
     text = json.dumps(results, indent=1) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(args.out, text)
+    atomic_write_text(args.out, text)  # creates the folder
     print(text)
     return 0
 

@@ -668,9 +668,23 @@ def test_the_triplets_motion_bins_take_the_turn_from_the_gyro_or_the_poses() -> 
     assert unknown.motion_bins == [1 * 4 + 0] * 6
 
 
-def test_a_balanced_run_trains_and_refuses_an_unknown_balance(tmp_path: Path) -> None:
+def test_a_balanced_run_trains_and_refuses_an_unknown_balance(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import covio.pretrain.loop as loop
+
+    drawn: list[tuple[int, int]] = []
+    real = loop.balanced_order
+
+    def recorded(bins, count, seed):  # type: ignore[no-untyped-def]
+        drawn.append((len(bins), count))
+        return real(bins, count, seed)
+
+    monkeypatch.setattr(loop, "balanced_order", recorded)
     config = dataclasses.replace(TINY, balance="motion")
     nets = pretrain(config, tmp_path / "run", progress=False)
+    # the epoch's order came from the balanced draw, one bin per triplet, as many draws
+    assert len(drawn) == config.epochs and all(n == count > 0 for n, count in drawn)
     assert all(torch.isfinite(v).all() for v in nets.state_dict().values() if v.is_floating_point())
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
     assert stored["balance"] == "motion"
