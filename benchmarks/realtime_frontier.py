@@ -14,9 +14,13 @@ cost per frame (seconds of learner work per replayed frame: steps × seconds per
 and the predictor's pose latency p50 / p95.
 
 The settings (``SETTINGS``): the update cycles ``c``, the batch ``b`` (current + ``b − 1``
-replay samples) and the learner's training resolution (``--train-height/--train-width``: the
-update batch resized, poses still read at the network resolution); bfloat16 rows are added
-where the CPU has AMX-BF16 units (elsewhere bf16 is emulated and several times slower).
+replay samples), the learner's training resolution (``--train-height/--train-width``: the
+update batch resized, poses still read at the network resolution) and which decoder layers
+adapt (``--frozen-depth-stages K``: the depth decoder's K lowest-resolution stages keep their
+source weights); bfloat16 rows are added where the CPU has AMX-BF16 units (elsewhere bf16 is
+emulated and several times slower). Every asynchronous run takes the predictor's
+PoseNet-encoder features (``RealtimeConfig.share_pose_features``, the default;
+``benchmarks/shared_features.py`` measures it against the learner encoding its own).
 
 **The rule, fixed before the sweep** (issue "Real time on a robot's CPU"): the default of
 ``covio run --async`` is the setting that, among those adapting at least half the triplets on
@@ -70,6 +74,13 @@ SETTINGS: dict[str, dict[str, Any]] = {
     "c2 b3 @192x64": {"update_cycles": 2, "batch_size": 3, "train_height": 64, "train_width": 192},
     "c1 b3 @192x64": {"update_cycles": 1, "batch_size": 3, "train_height": 64, "train_width": 192},
     "c1 b2 @192x64": {"update_cycles": 1, "batch_size": 2, "train_height": 64, "train_width": 192},
+    # Added 2026-12-23 (before their first sweep): which decoder layers adapt. The depth
+    # decoder's k lowest-resolution stages keep their source weights (OnlineConfig's
+    # frozen_depth_stages), so backpropagation stops above them.
+    "c1 b1 frozen 1": {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 1},
+    "c1 b1 frozen 2": {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 2},
+    "c1 b1 frozen 4": {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 4},
+    "c1 b2 frozen 2": {"update_cycles": 1, "batch_size": 2, "frozen_depth_stages": 2},
 }
 
 

@@ -4,6 +4,7 @@ modes, non-finite updates, exact state round trip; ``covio adapt`` resumes after
 from __future__ import annotations
 
 import copy
+import dataclasses
 import itertools
 import json
 import os
@@ -64,6 +65,37 @@ def test_frozen_parts_bit_identical_decoders_change(networks, frames):
     bn = [m for m in nets.modules() if isinstance(m, torch.nn.BatchNorm2d)]
     assert bn and all(not m.training for m in bn)
     assert all(not p.requires_grad for m in bn for p in m.parameters())
+
+
+def test_frozen_depth_stages_keep_their_weights_and_the_rest_steps_as_before(networks, frames):
+    """With the low-resolution depth stages frozen, the first update of every other weight is
+    the paper learner's: backpropagation to a later layer does not pass the earlier ones, and
+    Adam's first step depends on the gradient alone."""
+    config = OnlineConfig(update_cycles=1, batch_size=1)
+    frozen = dataclasses.replace(config, frozen_depth_stages=2)
+    source = {k: v.clone() for k, v in networks.state_dict().items()}
+    results = {}
+    for name, cfg in (("paper", config), ("frozen", frozen)):
+        nets = copy.deepcopy(networks)
+        learner = Learner(nets, cfg)
+        learner.begin_sequence("s")
+        steps = [learner.step(f, i) for i, f in enumerate(frames[:3])]
+        assert [s.adapted for s in steps] == [False, False, True] and learner.updates == 1
+        results[name] = (nets.state_dict(), len(learner.parameters), steps[-1].losses)
+    (paper, n_paper, loss_paper), (after, n_frozen, loss_frozen) = (
+        results["paper"],
+        results["frozen"],
+    )
+    assert n_frozen == n_paper - 8  # upconv_4_0/1, upconv_3_0/1: a weight and a bias each
+    assert loss_frozen == pytest.approx(loss_paper, rel=1e-6)  # the same forward pass
+    for key, value in after.items():
+        if key.startswith(("depth_decoder.upconv_4_", "depth_decoder.upconv_3_")):
+            assert torch.equal(value, source[key]), key
+        elif key.startswith(("depth_decoder.", "pose_decoder.")):
+            assert not torch.equal(value, source[key]), key
+            torch.testing.assert_close(value, paper[key], rtol=1e-5, atol=1e-7, msg=key)
+    with pytest.raises(ValueError, match=r"frozen_depth_stages must be an integer in 0\.\.5"):
+        OnlineConfig(frozen_depth_stages=6)
 
 
 @pytest.mark.heavy

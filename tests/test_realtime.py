@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import itertools
 import json
@@ -535,6 +536,73 @@ def test_adapt_triplet_is_the_synchronous_step_on_the_same_triplet(nets: Network
         assert torch.equal(x, y), name
 
 
+def test_the_learner_takes_the_predictors_pose_features_for_the_same_step(
+    nets: Networks,
+) -> None:
+    """The predictor's encoder maps of each kept pair travel with the triplet (only where the
+    pair is the learner's own), equal PoseNet's encoder on the job's images (computed here
+    independently), and a step on them is the step that encodes the pairs itself."""
+    config = OnlineConfig(
+        update_cycles=2, batch_size=2, min_distance_m=0.3, replay=ReplayConfig(threshold=1.01)
+    )
+    frames = _varying_speed(_frames(9), 2.0)
+    decoders = {f"pose_decoder.{k}": v for k, v in nets.pose_decoder.state_dict().items()}
+    predictor = Predictor(_copy(nets), None, min_distance_m=config.min_distance_m)
+    jobs = []
+    with WeightChannel.from_state_dict(decoders) as channel:
+        process = LearnerProcess("unused", channel, LearnerSettings(online=config))
+        for i, frame in enumerate(frames):  # never started: only the main process's side
+            predictor.predict(frame)
+            process.offer(frame, i, predictor.last_pair_feature)
+            job = process._pending
+            if job is not None and (not jobs or jobs[-1].triplet != job.triplet):
+                jobs.append(job)
+        # A pair that is not the learner's (another earlier frame) is not kept.
+        unshared = LearnerProcess("unused", channel, LearnerSettings(online=config))
+        for i, frame in enumerate(frames[:5]):
+            predictor.predict(frame)
+            feature = predictor.last_pair_feature
+            unshared.offer(frame, i, None if feature is None else (feature[0] - 1, feature[1]))
+        assert unshared._pending is not None and unshared._pending.pose_features is None
+    assert len(jobs) >= 3
+    images = torch.from_numpy(np.stack([j.images for j in jobs])).permute(0, 1, 4, 2, 3) / 255
+    with torch.no_grad():
+        for job, triplet in zip(jobs, images, strict=True):
+            pairs = torch.stack([torch.cat([triplet[0], triplet[1]]), torch.cat(list(triplet[1:]))])
+            expected = nets.pose_encoder(pairs)[-1]
+            assert job.pose_features is not None and job.pose_features.dtype == np.float32
+            np.testing.assert_allclose(job.pose_features, expected.numpy(), rtol=1e-4, atol=1e-5)
+    own, shared = Learner(_copy(nets), config), Learner(_copy(nets), config)
+    own.begin_sequence("s")
+    shared.begin_sequence("s")
+    for job in jobs:
+        # Each step from the same weights and optimiser state (over several steps Adam's
+        # normalised updates carry the features' float rounding on, chaotically on random
+        # images); the buffers and random draws agree by themselves.
+        shared.nets.load_state_dict(own.nets.state_dict())
+        shared.optimizer.load_state_dict(copy.deepcopy(own.optimizer.state_dict()))
+        before = {k: v.clone() for k, v in own.nets.state_dict().items()}
+        args = (job.triplet, job.images, job.intrinsics, job.distances_m)
+        a = own.adapt_triplet(*args)
+        b = shared.adapt_triplet(*args, pose_features=job.pose_features)
+        assert b.shared_pose_features and not a.shared_pose_features
+        assert (b.replay_samples, b.key, b.added) == (a.replay_samples, a.key, a.added)
+        assert b.losses == pytest.approx(a.losses, rel=1e-5, abs=1e-8)
+        np.testing.assert_allclose(b.pose, a.pose, atol=1e-5)
+        # Adam's steps: the same up to where a gradient near zero meets the rounding.
+        after = own.nets.state_dict()
+        for name, x in shared.nets.state_dict().items():
+            moved = after[name] - before[name]
+            if x.is_floating_point() and moved.any():
+                gap = float((x - before[name] - moved).norm())
+                assert gap <= 0.02 * float(moved.norm()), name
+    assert shared.updates == own.updates > 0 and len(shared.buffer) > 1  # replay rows ran
+    source = nets.state_dict()
+    for name, x in shared.nets.state_dict().items():
+        if name.startswith(("depth_encoder.", "pose_encoder.")):
+            assert torch.equal(x, source[name]), name
+
+
 def test_adapt_triplet_names_the_frames_of_bad_input(nets: Networks) -> None:
     learner = Learner(_copy(nets), OnlineConfig(update_cycles=1, batch_size=1))
     images = np.zeros((3, H, W, 3), np.uint8)
@@ -547,6 +615,8 @@ def test_adapt_triplet_names_the_frames_of_bad_input(nets: Networks) -> None:
         learner.adapt_triplet((4, 5, 6), images, K, (0.3, float("nan")))
     with pytest.raises(ValueError, match=r"frames 4, 5, 6\): intrinsics"):
         learner.adapt_triplet((4, 5, 6), images, K[:2], (0.3, 0.3))
+    with pytest.raises(ValueError, match=r"frames 4, 5, 6\): pose_features: expected a float"):
+        learner.adapt_triplet((4, 5, 6), images, K, (0.3, 0.3), pose_features=np.zeros((2, 3)))
     assert learner.updates == 0 and len(learner.buffer) == 0
 
 

@@ -724,6 +724,15 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         "the source model's (consolidation against forgetting; default 0: the paper's)",
     )
     g.add_argument(
+        "--frozen-depth-stages",
+        type=int,
+        default=d.frozen_depth_stages,
+        metavar="K",
+        help="keep the depth decoder's K lowest-resolution stages (0-5) at their source weights "
+        "and stop backpropagation above them: a cheaper step (default 0: the paper's, every "
+        "decoder layer adapts)",
+    )
+    g.add_argument(
         "--current-weight",
         type=float,
         default=d.current_weight,
@@ -762,6 +771,19 @@ def add_predictor_backend_option(parser: argparse.ArgumentParser | Any) -> None:
         help="what runs the predictor's PoseNet encoder: torch (default), onnxruntime (CPU, "
         "fp32; exported once into covio's cache folder) or auto (onnxruntime where it can run, "
         "else torch); benchmarks/predictor_backend.py chose the default",
+    )
+
+
+def add_learner_pose_features_option(parser: argparse.ArgumentParser | Any) -> None:
+    """``--learner-pose-features`` for the commands with an asynchronous learner."""
+    parser.add_argument(
+        "--learner-pose-features",
+        choices=("predictor", "own"),
+        default="predictor",
+        help="predictor (default): the learner takes the predictor's PoseNet-encoder maps of "
+        "each kept pair instead of encoding them again (the encoders are frozen: the same step "
+        "to float rounding, cheaper; benchmarks/shared_features.py); own: the learner encodes "
+        "every pair itself",
     )
 
 
@@ -819,6 +841,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             train_width=args.train_width,
             source_decay=args.source_decay,
             current_weight=args.current_weight,
+            frozen_depth_stages=args.frozen_depth_stages,
             pose_length=args.pose_length,
         )
 

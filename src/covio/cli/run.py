@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 from covio.cli.commands import add_command_parser
 from covio.cli.options import (
     add_hidden_alias,
+    add_learner_pose_features_option,
     add_predictor_backend_option,
     add_realtime_learner_options,
     add_run_options,
@@ -66,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--learner-threads", type=int, default=1, help="torch threads of the learner")
     p.add_argument("--predictor-threads", type=int, default=1, help="torch threads here")
     add_predictor_backend_option(p)
+    add_learner_pose_features_option(p)
     p.add_argument(
         "--predictor-device",
         default=None,
@@ -153,6 +155,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         "device": device,
         "predictor_device": predictor_device,
         "predictor_backend": args.predictor_backend,
+        "learner_pose_features": args.learner_pose_features,
         "online": online.to_dict(),
         "lengths_m": list(lengths_m(args)),
         "skip_bad_frames": args.skip_bad_frames,
@@ -169,6 +172,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         learner_device=device,
         predictor_device=predictor_device,
         predictor_backend=args.predictor_backend,
+        share_pose_features=args.learner_pose_features == "predictor",
         drain_s=args.drain_s,
         learner_delay_s=args.learner_delay_s,
         lengths_m=lengths_m(args),

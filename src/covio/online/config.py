@@ -104,6 +104,13 @@ class OnlineConfig:
             re-scaled to the gate's IMU distance, PoseNet's rotation and direction kept (only
             the output: training does not see it). ``gyro`` with ``rotation`` already takes
             the IMU length; the baselines have their own.
+        frozen_depth_stages: beyond the paper: the depth decoder's ``k`` lowest-resolution
+            stages (``upconv_4_*`` first, then ``upconv_3_*``, …; 0–5) keep their source weights
+            while the rest of both decoders learns. Backpropagation then stops above them: the
+            low-resolution stages hold most of the decoder's weights and a large share of its
+            backward cost (``k = 2``: 2.4 of the 4.5 M decoder weights of the shipped model), a
+            cheaper step for a real-time learner (``benchmarks/realtime_frontier.py``). ``0``
+            (default): the paper's, every decoder layer adapts.
     """
 
     adapt: bool = True
@@ -128,6 +135,7 @@ class OnlineConfig:
     train_width: int | None = None
     source_decay: float = 0.0
     current_weight: float | None = None
+    frozen_depth_stages: int = 0
     pose_length: PoseLength = "posenet"
 
     def __post_init__(self) -> None:
@@ -168,6 +176,9 @@ class OnlineConfig:
             value = getattr(self, name)
             if value is not None and (value % 32 or value < 64):
                 raise ValueError(f"{name} must be a multiple of 32 and at least 64, got {value}")
+        k = self.frozen_depth_stages
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k <= 5:
+            raise ValueError(f"frozen_depth_stages must be an integer in 0..5, got {k!r}")
         if self.batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
         if self.update_cycles < 0:

@@ -133,6 +133,7 @@ class UpdateCycles:
         result: StepResult,
         seconds: dict[str, float],
         current_pair: tuple[Tensor, Tensor],
+        current_pose_features: Tensor | None = None,
     ) -> np.ndarray:
         """The cycles with the frozen encoders run once; returns the output pose ``(4, 4)``
         ``T_t_{t−1}``.
@@ -145,6 +146,9 @@ class UpdateCycles:
             result: gets the losses, the first loss and the skipped updates.
             seconds: gets ``encode`` and ``cycles`` (wall time in seconds).
             current_pair: ``(3, H, W)`` images ``t−1``, ``t`` (the pose with ``c = 0``).
+            current_pose_features: ``(2, C, h, w)`` PoseNet-encoder maps of row 0's pairs
+                ``(t−2, t−1)``, ``(t−1, t)``, given (the real-time predictor's): only the
+                replay rows' pairs are encoded here.
         """
         t0 = time.perf_counter()
         b = batch.batch_size
@@ -159,8 +163,7 @@ class UpdateCycles:
                     ]
                 else:
                     depth_features = current_depth_features
-                first, second = pose_pair_inputs(net_images)
-                pose_feature = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
+                pose_feature = self._pose_features(net_images, current_pose_features)
             context = prepare_loss_context(
                 batch, self.config.loss, self.generator, depth_outputs=self.depth_outputs
             )
@@ -192,6 +195,21 @@ class UpdateCycles:
         seconds["cycles"] = time.perf_counter() - t1
         del noise_state
         return pose
+
+    def _pose_features(self, net_images: Tensor, given: Tensor | None) -> Tensor:
+        """PoseNet-encoder maps of every pair of the batch, pair-major as
+        :func:`covio.batch.pose_pair_inputs` orders them; row 0's two from ``given`` where
+        set (then only the replay rows run through the encoder)."""
+        if given is None:
+            first, second = pose_pair_inputs(net_images)
+            return self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
+        b = net_images.shape[0]
+        if b == 1:
+            return given
+        first, second = pose_pair_inputs(net_images[1:])
+        replay = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
+        given = given.to(replay.dtype)
+        return torch.cat([given[:1], replay[: b - 1], given[1:], replay[b - 1 :]], 0)
 
     def straightforward(
         self,

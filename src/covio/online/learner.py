@@ -40,11 +40,17 @@ from covio.replay import ReplayBuffer, ReplaySample
 __all__ = ["Learner", "freeze_for_adaptation"]
 
 
-def freeze_for_adaptation(nets: Networks) -> list[nn.Parameter]:
+def freeze_for_adaptation(nets: Networks, frozen_depth_stages: int = 0) -> list[nn.Parameter]:
     """Freeze both encoders and every batch-norm parameter, put batch norm in eval mode, and
-    return the parameters that still learn (the decoders', minus any batch norm)."""
+    return the parameters that still learn (the decoders', minus any batch norm).
+    ``frozen_depth_stages``: also freeze the depth decoder's that many lowest-resolution stages
+    (``upconv_4_*``, then ``upconv_3_*``, …; :attr:`OnlineConfig.frozen_depth_stages`)."""
     nets.depth_encoder.requires_grad_(False)
     nets.pose_encoder.requires_grad_(False)
+    nets.depth_decoder.requires_grad_(True)
+    for stage in range(4, 4 - frozen_depth_stages, -1):
+        for half in (0, 1):
+            getattr(nets.depth_decoder, f"upconv_{stage}_{half}").requires_grad_(False)
     nets.train()
     for module in nets.modules():
         if isinstance(module, nn.modules.batchnorm._BatchNorm):
@@ -93,7 +99,7 @@ class Learner:
         # The loss's scales and depth range: the networks' own, so they cannot disagree.
         self.depth_outputs = networks.config.depth_outputs
         self.height, self.width = networks.config.height, networks.config.width
-        self.parameters = freeze_for_adaptation(self.nets)
+        self.parameters = freeze_for_adaptation(self.nets, config.frozen_depth_stages)
         # ``source_decay``: the learning weights as built (the source model's), the anchors.
         self.anchors = (
             [p.detach().clone() for p in self.parameters] if config.source_decay > 0 else None
@@ -203,6 +209,7 @@ class Learner:
         intrinsics: np.ndarray,
         distances_m: tuple[float, float] | np.ndarray,
         rotations: np.ndarray | None = None,
+        pose_features: np.ndarray | Tensor | None = None,
     ) -> StepResult:
         """One update step on a triplet gated by the caller (the asynchronous learner's step).
 
@@ -222,6 +229,13 @@ class Learner:
             rotations: ``(2, 3)`` the gyro's rotations of the same pairs (axis-angle, radians,
                 the rotation of ``T_cur_prev``): the gyro loss's targets, needed where
                 ``config.gyro_loss`` (a :class:`ValueError` without them), ignored otherwise.
+            pose_features: ``(2, C, H/32, W/32)`` PoseNet's frozen encoder's last map of the
+                pairs ``(t−2, t−1)`` and ``(t−1, t)`` where the caller has them already (the
+                real-time predictor encodes every kept pair): the step then encodes only the
+                replay samples' pairs. The encoders never change during adaptation, so this is
+                the same step up to float rounding; ignored by the straightforward engine and
+                when the learner trains at another resolution (``train_height``/``train_width``).
+                A :class:`ValueError` naming the frames for another shape.
 
         Returns:
             the result for frame ``t``: ``pose`` is ``T_t_{t−1}`` (see ``pose_from``),
@@ -233,6 +247,9 @@ class Learner:
                 f"adapt_triplet (frames {tuple(indices)}): rotations: the gyro loss "
                 f"(gyro={self.config.gyro!r}) needs the gyro's rotation of both pairs"
             )
+        given = None
+        if pose_features is not None:
+            given = self._check_pose_features(indices, pose_features)
         self._history = triplet_from_arrays(
             indices,
             images,
@@ -253,7 +270,7 @@ class Learner:
         )
         seconds = {"prepare": time.perf_counter() - start}
         if self.config.adapt:
-            result.pose = self._adapt(result, seconds)
+            result.pose = self._adapt(result, seconds, given)
         else:
             result.pose = self._predict_pose(self._history[1].tensor, self._history[2].tensor)
         result.buffer_size = len(self.buffer)
@@ -302,8 +319,28 @@ class Learner:
             n += 1
         return f"{key}@{n}"
 
-    def _adapt(self, result: StepResult, seconds: dict[str, float]) -> np.ndarray:
-        """Buffer update, batch, ``c`` cycles; returns the output pose ``T_t_{t−1}``."""
+    def _check_pose_features(
+        self, indices: tuple[int, int, int], features: np.ndarray | Tensor
+    ) -> Tensor:
+        """``adapt_triplet``'s ``pose_features`` as a tensor on the learner's device."""
+        channels = self.nets.pose_encoder.num_ch_enc[-1]
+        want = (2, channels, -(-self.height // 32), -(-self.width // 32))
+        tensor = torch.as_tensor(features)
+        if tuple(tensor.shape) != want or not tensor.is_floating_point():
+            raise ValueError(
+                f"adapt_triplet (frames {', '.join(str(int(i)) for i in indices)}): "
+                f"pose_features: expected a float "
+                f"{want} (PoseNet's encoder map of both pairs), got {tensor.dtype} "
+                f"{tuple(tensor.shape)}"
+            )
+        return tensor.to(self.device, torch.float32)
+
+    def _adapt(
+        self, result: StepResult, seconds: dict[str, float], pose_features: Tensor | None = None
+    ) -> np.ndarray:
+        """Buffer update, batch, ``c`` cycles; returns the output pose ``T_t_{t−1}``.
+        ``pose_features``: the current triplet's PoseNet-encoder maps, given
+        (:meth:`adapt_triplet`)."""
         cfg = self.config
         t0 = time.perf_counter()
         current = current_batch(self._history, self.device)
@@ -348,9 +385,11 @@ class Learner:
         if cfg.straightforward:
             pose = cycles.straightforward(batch, noise_state, result, seconds, pair)
         else:
+            shared = None if resized else pose_features
             pose = cycles.optimised(
-                batch, current_depth_features, noise_state, result, seconds, pair
+                batch, current_depth_features, noise_state, result, seconds, pair, shared
             )
+            result.shared_pose_features = shared is not None
         if resized:  # poses are read at the network resolution, after the update
             pose = self._predict_pose(*pair)
         self.updates += cycles.updates

@@ -40,6 +40,9 @@ class StepResult:
             the current triplet's (by the sequence name the learner was given).
         nonfinite_updates: cycles whose update was skipped for a non-finite loss/gradient.
         key: the triplet's buffer key (``"<sequence>/<frame index>"``), or ``None``.
+        shared_pose_features: the current triplet's PoseNet-encoder features were given (by the
+            real-time predictor, :meth:`covio.online.Learner.adapt_triplet`) and used, not
+            computed again.
     """
 
     index: int
@@ -60,6 +63,7 @@ class StepResult:
     replay_other: int = 0
     nonfinite_updates: int = 0
     key: str | None = None
+    shared_pose_features: bool = False
 
     LOG_COLUMNS = (
         "frame",

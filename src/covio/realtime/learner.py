@@ -105,6 +105,8 @@ class LearnerReport:
         updates: optimiser steps so far; ``adapted_steps``: adapted triplets so far.
         published_version: the version this step published, or ``None``.
         buffer_size: replay-buffer size after the step.
+        shared_pose_features: the step took the predictor's PoseNet-encoder maps of its two
+            pairs instead of encoding them again.
         finished_at_s: ``time.monotonic()`` of the parent when the report arrived.
     """
 
@@ -121,6 +123,7 @@ class LearnerReport:
     published_version: int | None
     buffer_size: int
     finished_at_s: float = math.nan
+    shared_pose_features: bool = False
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,7 @@ class _KeptFrame:
     intrinsics: np.ndarray  # (3, 3) pixels
     distance_m: float  # IMU distance from the previous kept frame
     gyro_rotation: np.ndarray | None = None  # (3,) the gyro's turn since then (gyro loss)
+    pose_feature: np.ndarray | None = None  # (C, h, w) PoseNet's encoder map of (previous, this)
 
 
 # ---------------------------------------------------------------------- messages
@@ -146,6 +150,7 @@ class _Job:
     skipped_before: int
     waited_s: float
     rotations: np.ndarray | None = None  # (2, 3) the gyro's turns of the same pairs (gyro loss)
+    pose_features: np.ndarray | None = None  # (2, C, h, w) the predictor's maps of both pairs
 
 
 @dataclass(frozen=True)
@@ -212,7 +217,12 @@ def _learner_main(
             job: _Job = message
             start = time.perf_counter()
             result = learner.adapt_triplet(
-                job.triplet, job.images, job.intrinsics, job.distances_m, job.rotations
+                job.triplet,
+                job.images,
+                job.intrinsics,
+                job.distances_m,
+                job.rotations,
+                job.pose_features,
             )
             if settings.extra_delay_s > 0:
                 time.sleep(settings.extra_delay_s)
@@ -237,6 +247,7 @@ def _learner_main(
                     adapted_steps=adapted_steps,
                     published_version=published_version,
                     buffer_size=result.buffer_size,
+                    shared_pose_features=result.shared_pose_features,
                 )
             )
     except (EOFError, BrokenPipeError, ConnectionResetError):
@@ -410,10 +421,22 @@ class LearnerProcess:
         adapted = sum(1 for r in self.reports if r.adapted)
         return adapted / self.triplets if self.triplets else math.nan
 
-    def offer(self, frame: Frame, index: int) -> bool:
+    def offer(
+        self,
+        frame: Frame,
+        index: int,
+        pose_feature: tuple[int, np.ndarray | torch.Tensor] | None = None,
+    ) -> bool:
         """Gate the next frame (in temporal order, at network resolution) and, when it completes
         a triplet of consecutive kept frames, put that triplet in the mailbox (never blocks on
-        the learner). Returns whether the gate kept the frame."""
+        the learner). Returns whether the gate kept the frame.
+
+        ``pose_feature``: ``(earlier index, map)``: PoseNet's frozen-encoder map ``(C, h, w)``
+        of the pair (frame ``earlier index``, this one), as the predictor computed it
+        (:attr:`covio.realtime.Predictor.last_pair_feature`). Kept with the frame where that
+        pair is the learner's own (the previous kept frame is ``earlier index``); a triplet
+        whose two pairs both have one hands them to the learner, which then does not encode
+        them again (:meth:`covio.online.Learner.adapt_triplet`)."""
         image = np.asarray(frame.image)
         if self.resolution is not None and (
             image.shape != (*self.resolution, 3) or image.dtype != np.uint8
@@ -433,8 +456,19 @@ class LearnerProcess:
         if self.rotations is not None:  # R_cur_prev as axis-angle, as the synchronous learner
             rotation = self.rotations.take()
             gyro = so3_log(rotation.T) if self._kept else np.full(3, math.nan)
+        feature = None
+        if pose_feature is not None and self._kept and self._kept[-1].index == pose_feature[0]:
+            value = pose_feature[1]
+            if isinstance(value, torch.Tensor):
+                value = value.detach().to("cpu", torch.float32).numpy()
+            feature = np.ascontiguousarray(value, dtype=np.float32)
         kept = _KeptFrame(
-            int(index), image, np.asarray(frame.intrinsics, np.float64), decision.distance_m, gyro
+            int(index),
+            image,
+            np.asarray(frame.intrinsics, np.float64),
+            decision.distance_m,
+            gyro,
+            feature,
         )
         self.kept_distances_m[kept.index] = kept.distance_m
         self._kept = [*self._kept[-2:], kept]
@@ -451,6 +485,9 @@ class LearnerProcess:
             rotations=None
             if centre.gyro_rotation is None or current.gyro_rotation is None
             else np.stack([centre.gyro_rotation, current.gyro_rotation]),
+            pose_features=None
+            if centre.pose_feature is None or current.pose_feature is None
+            else np.stack([centre.pose_feature, current.pose_feature]),
         )
         with self._cond:
             self.triplets += 1

@@ -147,6 +147,7 @@ class PlaybackResult:
             "learner_adapted_fraction": (
                 len(adapted) / self.triplets if self.triplets else math.nan
             ),
+            "learner_shared_pose_features": sum(r.shared_pose_features for r in adapted),
             "learner_updates": self.reports[-1].updates if self.reports else 0,
             "learner_steps_per_s": len(adapted) / self.wall_s if self.wall_s > 0 else math.nan,
             "weights_versions_used": len({e.weights_version for e in self.estimates}),

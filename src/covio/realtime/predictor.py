@@ -105,6 +105,11 @@ class Predictor:
     Attributes:
         backend: ``"torch"`` or ``"onnxruntime"``, the one running.
         backend_note: why ``"auto"`` chose PyTorch (``None`` otherwise).
+        last_pair_feature: ``(earlier index, features)`` of the last network pass: the frozen
+            encoder's last map ``(C, H/32, W/32)`` float32 of the pair (the previous kept frame,
+            the latest one), which the asynchronous learner takes instead of encoding the same
+            pair again (:meth:`covio.realtime.LearnerProcess.offer`); ``None`` before the first
+            pair and for a frame without a network pass.
     """
 
     def __init__(
@@ -192,6 +197,8 @@ class Predictor:
         self.gate = DistanceGate(self.min_distance_m)
         self.rotations = RotationIntegrator() if self.gyro_rotation else None
         self._previous: Tensor | None = None
+        self._previous_index = -1
+        self.last_pair_feature: tuple[int, Tensor] | None = None
         self._T_world_cam = np.eye(4)
         self.frames = 0
 
@@ -213,6 +220,10 @@ class Predictor:
     def relative_pose(self, earlier: Tensor, later: Tensor) -> np.ndarray:
         """``(3, H, W)`` images in ``[0, 1]`` at network resolution → ``(4, 4)`` float64
         ``T_later_earlier``."""
+        return self._relative_pose(earlier, later)[0]
+
+    def _relative_pose(self, earlier: Tensor, later: Tensor) -> tuple[np.ndarray, Tensor]:
+        """:meth:`relative_pose` and the encoder's last map ``(C, h, w)`` of the pair."""
         pair = torch.cat([earlier, later], 0)[None].to(self.device)
         with autocast(self.precision, self.device):
             if self.onnx_encoder is not None:
@@ -221,7 +232,7 @@ class Predictor:
                 features = self.pose_encoder(pair)[-1]
             axis_angle, translation = self.pose_decoder(features)
         T = pose_vector_to_matrix(axis_angle[:, 0].double(), translation[:, 0].double())[0]
-        return T.cpu().numpy()
+        return T.cpu().numpy(), features[0]
 
     def predict(self, frame: Frame) -> PoseEstimate:
         """The pose of ``frame`` relative to the previous one (frames in temporal order)."""
@@ -233,16 +244,20 @@ class Predictor:
         if self.rotations is not None:
             self.rotations.offer(frame)
         pose = np.eye(4)
+        self.last_pair_feature = None
         if decision.keep:
             rotation = None if self.rotations is None else self.rotations.take()
             small = resize_frame(frame, self.height, self.width)
             current = image_to_tensor(np.ascontiguousarray(small.image))
             if self._previous is not None:
-                pose = self.relative_pose(self._previous, current)
+                with torch.no_grad():
+                    pose, feature = self._relative_pose(self._previous, current)
+                self.last_pair_feature = (self._previous_index, feature)
                 if not np.all(np.isfinite(pose)):
                     pose = np.eye(4)
                 pose = imu_output_pose(pose, rotation, decision.distance_m, self.imu_length)
             self._previous = current
+            self._previous_index = index
             self._T_world_cam = self._T_world_cam @ np.linalg.inv(pose)
         return PoseEstimate(
             index=index,

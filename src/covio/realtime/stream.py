@@ -64,6 +64,11 @@ class RealtimeConfig:
             ``learner.online.precision``).
         predictor_backend: what runs the predictor's PoseNet encoder (``"torch"``,
             ``"onnxruntime"``, ``"auto"``; :class:`covio.realtime.Predictor`).
+        share_pose_features: hand the learner the predictor's PoseNet-encoder maps of each
+            kept pair, so that its step encodes only the replay samples' pairs (the encoders
+            are frozen: the same step up to float rounding, about a fifth cheaper at ``b = 1``);
+            ``False``: the learner encodes every pair itself, as before. Pairs are shared only
+            where the predictor's gate kept the same frames as the learner's.
     """
 
     learner: LearnerSettings = field(default_factory=LearnerSettings)
@@ -74,6 +79,7 @@ class RealtimeConfig:
     predictor_device: str = "cpu"
     predictor_precision: Precision | None = None
     predictor_backend: PredictorBackend = "torch"
+    share_pose_features: bool = True
 
     def __post_init__(self) -> None:
         if self.predictor_backend not in PREDICTOR_BACKENDS:
@@ -264,7 +270,8 @@ class RealtimeOdometry:
         )
         estimate = self.predictor.predict(small)
         if self.learner is not None:
-            self.learner.offer(small, estimate.index)
+            shared = self.predictor.last_pair_feature if self.config.share_pose_features else None
+            self.learner.offer(small, estimate.index, shared)
             if self.learner.status == "dead" and not self._reported_death:
                 self._reported_death = True
                 log.error(

@@ -126,6 +126,8 @@ class NodeSettings:
         learner_threads: torch threads of the learner process.
         predictor_backend: what runs the predictor's PoseNet encoder (``auto``, ``torch``,
             ``onnxruntime``; :class:`covio.realtime.Predictor`); the status names the one running.
+        share_pose_features: the learner takes the predictor's PoseNet-encoder maps of each
+            kept pair (:attr:`covio.realtime.RealtimeConfig.share_pose_features`).
         depth_hz: the depth topic's maximum rate (0: no depth).
         status_hz: the status topic's rate.
         camera_to_base: ``T_base_cam`` as ``x y z qx qy qz qw``.
@@ -153,6 +155,7 @@ class NodeSettings:
     publish_every: int = 1
     learner_threads: int = 1
     predictor_backend: str = "torch"
+    share_pose_features: bool = True
     depth_hz: float = 1.0
     status_hz: float = 1.0
     camera_to_base: tuple[float, ...] = field(default_factory=_default_extrinsic)
@@ -330,6 +333,7 @@ class CovioNode:
             ),
             adapt=online.adapt,
             predictor_backend=settings.predictor_backend,  # type: ignore[arg-type]
+            share_pose_features=bool(settings.share_pose_features),
         )
         self.odometry = RealtimeOdometry(networks, config)
         if state is not None and online.adapt:
@@ -497,6 +501,7 @@ class CovioNode:
             "learner_took": len(reports),
             "learner_skipped": odometry.skipped_steps,
             "learner_adapted_steps": sum(1 for r in reports if r.adapted),
+            "learner_shared_pose_features": sum(r.shared_pose_features for r in reports),
             "adapted_fraction": None
             if learner is None or math.isnan(learner.adapted_fraction)
             else learner.adapted_fraction,

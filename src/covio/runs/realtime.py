@@ -137,6 +137,8 @@ class RealtimeRun:
         learner_device, predictor_device: where each runs.
         predictor_backend: what runs the predictor's PoseNet encoder
             (:class:`covio.realtime.Predictor`; each sequence's metrics name the one that ran).
+        share_pose_features: the learner takes the predictor's PoseNet-encoder maps
+            (:attr:`covio.realtime.RealtimeConfig.share_pose_features`).
         drain_s: after the last frame, wait up to this long for the learner's step.
         learner_delay_s: extra sleep per learner step (to slow it down in tests).
         lengths_m: KITTI segment lengths of the metrics.
@@ -156,6 +158,7 @@ class RealtimeRun:
     learner_device: str = "cpu"
     predictor_device: str = "cpu"
     predictor_backend: PredictorBackend = "torch"
+    share_pose_features: bool = True
     drain_s: float = 0.0
     learner_delay_s: float = 0.0
     lengths_m: tuple[float, ...] = DEFAULT_LENGTHS_M
@@ -199,6 +202,7 @@ class RealtimeRun:
                 adapt=self.online.adapt,
                 predictor_device=self.predictor_device,
                 predictor_backend=self.predictor_backend,
+                share_pose_features=self.share_pose_features,
             )
             observer = self.observer
             if observer is None:
