@@ -10,6 +10,12 @@ Measures, in one run on this machine:
   ``torch.utils.flop_counter.FlopCounterMode`` (convolutions and matrix products, forward and
   backward; a multiply-add counts 2), its wall time (median of the steps after the first) and
   so the achieved GFLOP/s and its fraction of the same thread count's ``torch.mm`` rate;
+* the asynchronous learner's step (:meth:`covio.online.Learner.adapt_triplet`, ``c1 b1``) with
+  the learner encoding its two pairs itself (``async c1 b1, own features``), with the
+  predictor's PoseNet-encoder maps given (``async c1 b1, shared features``, the default since
+  the pose-feature hand-over) and with the depth decoder's 2 or 4 lowest-resolution stages
+  frozen (``frozen 2``, ``frozen 4``): work counted and timed the same way, so the before and
+  after of each is in this run;
 * the gradient check before each optimiser step (are all the decoders' gradients finite?):
   covio's one sum per tensor (:func:`covio.online.cycles._all_finite`) against the per-tensor
   ``isfinite().all()`` it replaced, on gradients of the decoders' shapes (median of 20), and the
@@ -80,6 +86,63 @@ def step_cost(nets: Any, frames: list[Any], online: OnlineConfig, steps: int) ->
     return {"gflop_per_step": round((flops or 0) / 1e9, 2), "seconds_per_step": round(seconds, 3)}
 
 
+ASYNC: dict[str, tuple[dict[str, Any], bool]] = {
+    "async c1 b1, own features": ({"update_cycles": 1, "batch_size": 1}, False),
+    "async c1 b1, shared features": ({"update_cycles": 1, "batch_size": 1}, True),
+    "async c1 b1 frozen 2, shared features": (
+        {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 2},
+        True,
+    ),
+    "async c1 b1 frozen 4, shared features": (
+        {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 4},
+        True,
+    ),
+}
+
+
+def triplet_step_cost(
+    nets: Any, frames: list[Any], online: OnlineConfig, steps: int, shared: bool
+) -> dict[str, Any]:
+    """:func:`step_cost` for the asynchronous learner's step on consecutive triplets, the pairs'
+    PoseNet-encoder maps given where ``shared`` (computed here beforehand, as the predictor
+    does, and not counted)."""
+    import numpy as np
+
+    from covio.batch import image_to_tensor
+
+    learner = Learner(copy.deepcopy(nets), online, device="cpu")
+    learner.begin_sequence("drive")
+    images = [image_to_tensor(np.ascontiguousarray(f.image)) for f in frames]
+    with torch.no_grad():
+        maps = [None] + [
+            nets.pose_encoder(torch.cat([images[i - 1], images[i]])[None])[-1][0]
+            for i in range(1, len(frames))
+        ]
+    times, flops = [], None
+    for t in range(2, len(frames)):
+        triplet = frames[t - 2 : t + 1]
+        args = (
+            (t - 2, t - 1, t),
+            np.stack([f.image for f in triplet]),
+            np.stack([f.intrinsics for f in triplet]),
+            (1.0, 1.0),
+        )
+        features = torch.stack([maps[t - 1], maps[t]]) if shared else None
+        if t == 3:
+            with FlopCounterMode(display=False) as counter:
+                learner.adapt_triplet(*args, pose_features=features)
+            flops = counter.get_total_flops()
+        else:
+            start = time.perf_counter()
+            learner.adapt_triplet(*args, pose_features=features)
+            if t > 3:
+                times.append(time.perf_counter() - start)
+        if len(times) >= steps:
+            break
+    seconds = statistics.median(times)
+    return {"gflop_per_step": round((flops or 0) / 1e9, 2), "seconds_per_step": round(seconds, 3)}
+
+
 def _old_check(tensors: list[torch.Tensor]) -> bool:
     """The gradient check before covio's one-sum-per-tensor (for the same-run comparison)."""
     return all(bool(torch.isfinite(t).all()) for t in tensors)
@@ -138,6 +201,14 @@ def main() -> int:
                 rows[key] = row
                 mm = peak[precision]
                 print(f"{threads} thread(s) {key}: {row} (mm {mm} GFLOP/s)", flush=True)
+        for name, (values, shared) in ASYNC.items():
+            online = dataclasses.replace(OnlineConfig(), **values)
+            row = triplet_step_cost(nets, frames, online, args.steps, shared)
+            achieved = row["gflop_per_step"] / row["seconds_per_step"]
+            row["achieved_gflops"] = round(achieved, 1)
+            row["fraction_of_matmul"] = round(achieved / peak["fp32"], 3)
+            rows[name] = row
+            print(f"{threads} thread(s) {name}: {row}", flush=True)
         import covio.online.cycles as cycles
 
         new_check = cycles._all_finite

@@ -9,7 +9,7 @@ from covio.cli.options import apply_realtime_defaults, learner_config
 from covio.online import OnlineConfig
 from covio.realtime.defaults import PAPER_LEARNER, REALTIME_LEARNER, realtime_online_config
 
-KEYS = ("update_cycles", "batch_size", "train_height", "train_width")
+KEYS = ("update_cycles", "batch_size", "train_height", "train_width", "frozen_depth_stages")
 
 
 def config_of(*argv: str) -> OnlineConfig:
@@ -43,6 +43,7 @@ def test_async_runs_the_real_time_settings_and_sync_the_papers() -> None:
         (("--update-cycles", "4"), "update_cycles", 4),
         (("--batch-size", "2"), "batch_size", 2),
         (("--train-height", "64", "--train-width", "128"), "train_width", 128),
+        (("--frozen-depth-stages", "3"), "frozen_depth_stages", 3),
     ],
 )
 def test_an_explicit_flag_wins_over_the_real_time_settings(argv, key, value) -> None:

@@ -726,11 +726,11 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--frozen-depth-stages",
         type=int,
-        default=d.frozen_depth_stages,
+        default=None,
         metavar="K",
         help="keep the depth decoder's K lowest-resolution stages (0-5) at their source weights "
         "and stop backpropagation above them: a cheaper step (default 0: the paper's, every "
-        "decoder layer adapts)",
+        "decoder layer adapts; the asynchronous learner's real-time settings may set it)",
     )
     g.add_argument(
         "--current-weight",
@@ -753,9 +753,11 @@ def add_realtime_learner_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--paper-settings",
         action="store_true",
-        help="the asynchronous learner with the paper's c=5, b=3 at the network resolution "
+        help="the asynchronous learner with the paper's c=5, b=3 at the network resolution, "
+        "every decoder layer adapting "
         "(default: the real-time settings of benchmarks/realtime_frontier.py, "
-        "covio.realtime.defaults; explicit --update-cycles/--batch-size/--train-height win)",
+        "covio.realtime.defaults; explicit --update-cycles/--batch-size/--frozen-depth-stages/"
+        "--train-height win)",
     )
     parser.set_defaults(update_cycles=None, batch_size=None)
 
@@ -795,7 +797,7 @@ def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> Non
 
     preset = REALTIME_LEARNER if asynchronous and not args.paper_settings else PAPER_LEARNER
     defaults = OnlineConfig()
-    for key in ("update_cycles", "batch_size"):
+    for key in ("update_cycles", "batch_size", "frozen_depth_stages"):
         if getattr(args, key) is None:
             setattr(args, key, preset.get(key, getattr(defaults, key)))
     given = args.train_height is not None or args.train_width is not None
@@ -841,7 +843,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             train_width=args.train_width,
             source_decay=args.source_decay,
             current_weight=args.current_weight,
-            frozen_depth_stages=args.frozen_depth_stages,
+            frozen_depth_stages=_or(args.frozen_depth_stages, d.frozen_depth_stages),
             pose_length=args.pose_length,
         )
 

@@ -107,10 +107,14 @@ class OnlineConfig:
         frozen_depth_stages: beyond the paper: the depth decoder's ``k`` lowest-resolution
             stages (``upconv_4_*`` first, then ``upconv_3_*``, …; 0–5) keep their source weights
             while the rest of both decoders learns. Backpropagation then stops above them: the
-            low-resolution stages hold most of the decoder's weights and a large share of its
-            backward cost (``k = 2``: 2.4 of the 4.5 M decoder weights of the shipped model), a
-            cheaper step for a real-time learner (``benchmarks/realtime_frontier.py``). ``0``
-            (default): the paper's, every decoder layer adapts.
+            low-resolution stages hold nearly all of the depth decoder's weights and a large
+            share of its backward cost (of the shipped model's 3.15 M depth-decoder weights,
+            ``k = 1`` freezes 2.36 M, ``k = 2`` 2.95 M, ``k = 4`` 3.14 M: then only the
+            full-resolution stage, the disparity heads and the 1.31 M weights of the pose
+            decoder learn), a cheaper step for a real-time learner; ``k = 4`` is the
+            asynchronous learner's default (:data:`covio.realtime.defaults.REALTIME_LEARNER`,
+            chosen by ``benchmarks/realtime_frontier.py``). ``0`` (default): the paper's, every
+            decoder layer adapts.
     """
 
     adapt: bool = True

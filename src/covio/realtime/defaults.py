@@ -6,7 +6,8 @@ of the triplets. ``benchmarks/realtime_frontier.py`` runs asynchronous CoVIO acr
 settings that trade the learner's cost for learning and picks, by a rule fixed before the sweep,
 the one :data:`REALTIME_LEARNER` holds; ``covio run --async`` and ``covio ros2 node`` use it
 unless ``--paper-settings`` (or an explicit ``--update-cycles``, ``--batch-size``,
-``--train-height/--train-width``) says otherwise. Measured numbers: docs/realtime-and-robot.md.
+``--frozen-depth-stages``, ``--train-height/--train-width``) says otherwise. Measured numbers:
+docs/realtime-and-robot.md.
 """
 
 from __future__ import annotations
@@ -18,13 +19,17 @@ from covio.online import OnlineConfig
 
 __all__ = ["PAPER_LEARNER", "REALTIME_LEARNER", "realtime_online_config"]
 
-PAPER_LEARNER: dict[str, Any] = {"update_cycles": 5, "batch_size": 3}
-# benchmarks/results/realtime_frontier.json (2026-12-23, AMD EPYC Zen 2, 2 cores, no AMX; the
-# shipped model at 320×96, 10 Hz): no setting adapted half the triplets on every drive, so the
-# rule's fallback chose the one adapting the most (30–33 %, 0.29 s per step), which also had
-# the lowest mean t_err of the nine settings (39.9 % against 43.9 % for the paper's c = 5,
-# b = 3 adapting 4–6 %, and 61.5 % for only-source). b = 1: no replay samples in the batch.
-REALTIME_LEARNER: dict[str, Any] = {"update_cycles": 1, "batch_size": 1}
+PAPER_LEARNER: dict[str, Any] = {"update_cycles": 5, "batch_size": 3, "frozen_depth_stages": 0}
+# benchmarks/results/realtime_frontier.json (2026-12-23, commit c04e2b2, AMD EPYC Zen 2, 2 cores,
+# no AMX; the shipped model at 320×96, 10 Hz, one run per drive and setting, the learner taking
+# the predictor's PoseNet-encoder maps): the one setting that adapted at least half the
+# triplets on every drive (53–64 %, 0.15–0.18 s per step) is one update cycle on the current
+# triplet alone with the depth decoder's four lowest-resolution stages kept at their source
+# weights (only its full-resolution stage, the disparity heads and the pose decoder learn); its
+# mean t_err over the four drives, 35.2 %, is also the lowest of the thirteen settings (38.2 %
+# with the whole decoder learning at 34–45 % adapted, 45.8 % for the paper's c = 5, b = 3 at
+# 3–6 %, 61.5 % for only-source). b = 1: no replay samples in the batch.
+REALTIME_LEARNER: dict[str, Any] = {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 4}
 
 
 def realtime_online_config(config: OnlineConfig, *, paper: bool = False) -> OnlineConfig:

@@ -725,7 +725,7 @@ def _with_parameters(node: Any, settings: NodeSettings) -> NodeSettings:
         value = node.declare_parameter(name, default).value
         values[name] = tuple(value) if isinstance(default, list) else value
     online = settings.online
-    for name in ("min_distance_m", "update_cycles", "batch_size"):
+    for name in ("min_distance_m", "update_cycles", "batch_size", "frozen_depth_stages"):
         value = node.declare_parameter(name, getattr(online, name)).value
         online = dataclasses.replace(online, **{name: value})
     adapt = node.declare_parameter("adapt", online.adapt).value
