@@ -17,10 +17,12 @@ The settings (``SETTINGS``): the update cycles ``c``, the batch ``b`` (current +
 replay samples), the learner's training resolution (``--train-height/--train-width``: the
 update batch resized, poses still read at the network resolution) and which decoder layers
 adapt (``--frozen-depth-stages K``: the depth decoder's K lowest-resolution stages keep their
-source weights); bfloat16 rows are added where the CPU has AMX-BF16 units (elsewhere bf16 is
-emulated and several times slower). Every asynchronous run takes the predictor's
-PoseNet-encoder features (``RealtimeConfig.share_pose_features``, the default;
-``benchmarks/shared_features.py`` measures it against the learner encoding its own).
+source weights) and how many of the triplets skipped since the learner's last step its next
+step trains on beside the newest (``--catch-up N``); bfloat16 rows are added where the CPU
+has AMX-BF16 units (elsewhere bf16 is emulated and several times slower). Every asynchronous
+run takes the predictor's PoseNet-encoder features (``RealtimeConfig.share_pose_features``,
+the default; ``benchmarks/shared_features.py`` measures it against the learner encoding its
+own).
 
 **The rule, fixed before the sweep** (issue "Real time on a robot's CPU"): the default of
 ``covio run --async`` is the setting that, among those adapting at least half the triplets on
@@ -64,6 +66,7 @@ RATE_HZ = 10.0
 STRESS = (("forest_road", "intersection"), ("snowy_road", "highway"))
 STRESS_FRAMES, STRESS_SEED = 100, 78
 PAPER = {"update_cycles": 5, "batch_size": 3}
+FROZEN_4 = {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 4}
 SETTINGS: dict[str, dict[str, Any]] = {
     "paper c5 b3": dict(PAPER),
     "c2 b3": {"update_cycles": 2, "batch_size": 3},
@@ -81,6 +84,13 @@ SETTINGS: dict[str, dict[str, Any]] = {
     "c1 b1 frozen 2": {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 2},
     "c1 b1 frozen 4": {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 4},
     "c1 b2 frozen 2": {"update_cycles": 1, "batch_size": 2, "frozen_depth_stages": 2},
+    # Added 2026-12-23 (before their first run): catch-up, the triplets skipped since the
+    # learner's last step trained on in its next step's batch (LearnerSettings.catch_up, not an
+    # OnlineConfig field). For the rule a step counts once however many rows it had: a
+    # skipped triplet trained in a catch-up row does not count as adapted, so a catch-up
+    # setting has to keep up by its own steps (the trained fraction is written beside it).
+    "c1 b1 frozen 4 catch-up 1": {**FROZEN_4, "catch_up": 1},
+    "c1 b1 frozen 4 catch-up 2": {**FROZEN_4, "catch_up": 2},
 }
 
 
@@ -140,8 +150,12 @@ def drives(height: int, width: int) -> dict[str, list[Frame]]:
     return found
 
 
-def asynchronous(nets: Networks, frames: list[Frame], online: OnlineConfig, name: str) -> dict:
-    settings = LearnerSettings(online=online, publish_every=1, num_threads=1, sequence_name=name)
+def asynchronous(
+    nets: Networks, frames: list[Frame], online: OnlineConfig, name: str, catch_up: int = 0
+) -> dict:
+    settings = LearnerSettings(
+        online=online, publish_every=1, num_threads=1, sequence_name=name, catch_up=catch_up
+    )
     odometry = RealtimeOdometry(_copy(nets), RealtimeConfig(learner=settings)).start()
     try:
         result = play(odometry, frames, rate_hz=RATE_HZ)
@@ -155,6 +169,8 @@ def asynchronous(nets: Networks, frames: list[Frame], online: OnlineConfig, name
         **_latency([e.latency_s for e in result.estimates[1:]]),
         "adapted_fraction": round(float(metrics["learner_adapted_fraction"] or 0), 3),
         "adapted_steps": metrics["learner_adapted_steps"],
+        "recent_triplets": metrics["learner_recent_triplets"],
+        "trained_fraction": round(float(metrics["learner_trained_fraction"] or 0), 3),
         "triplets": metrics["learner_triplets"],
         "learner_seconds_per_step": None if per_step is None else round(per_step, 3),
         "learner_seconds_per_frame": round(sum(steps) / len(frames), 3),
@@ -280,8 +296,10 @@ def main() -> int:
         torch.set_num_threads(1)
         print(name, "synchronous", results[name]["synchronous"], flush=True)
         for setting, values in settings.items():
+            values = dict(values)
+            catch_up = int(values.pop("catch_up", 0))
             online = dataclasses.replace(OnlineConfig(), **values)
-            results[name][setting] = asynchronous(nets, frames, online, name)
+            results[name][setting] = asynchronous(nets, frames, online, name, catch_up)
             print(name, setting, results[name][setting], flush=True)
     out = {
         "what": "asynchronous CoVIO at 10 Hz per setting and drive (one run each), against "

@@ -28,7 +28,7 @@ from covio.realtime import (
     WeightChannel,
     WeightLayout,
 )
-from covio.realtime.learner import LearnerProcess
+from covio.realtime.learner import LearnerProcess, _Stop
 from covio.realtime.playback import play
 from covio.replay import ReplayConfig
 
@@ -471,9 +471,12 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
 
 
 @pytest.mark.slow
-def test_covio_run_async_trains_with_the_gyro_loss(nets: Networks, tmp_path: Path) -> None:
+def test_covio_run_async_trains_with_the_gyro_loss(
+    nets: Networks, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """--async --gyro loss+rotation: the learner adapts with the gyro's turns as targets and the
-    predictor takes its rotation from the gyro (the synthetic drive has one)."""
+    predictor takes its rotation from the gyro (the synthetic drive has one); with --catch-up
+    and a slowed learner, skipped triplets (with their turns) join its steps."""
     from covio.cli import main
     from covio.evaluation.rundir import read_log
     from covio.models.checkpoint import save_checkpoint
@@ -483,14 +486,20 @@ def test_covio_run_async_trains_with_the_gyro_loss(nets: Networks, tmp_path: Pat
     argv += ["--out", str(tmp_path / "run"), "--update-cycles", "1", "--batch-size", "1"]
     argv += ["--gyro", "loss+rotation", "--gyro-loss-weight", "0.5", "--no-weights"]
     argv += ["--lengths-m", "5", "--predictor-backend", "torch", "--drain-s", "30"]
+    argv += ["--catch-up", "2", "--learner-delay-s", "0.3"]
     assert main([*argv, "synth:forest_road:drive=intersection:frames=16"]) == 0
     (folder,) = [p for p in (tmp_path / "run").iterdir() if p.is_dir()]
     metrics = json.loads((folder / "metrics.json").read_text())
-    assert metrics["learner_adapted_steps"] >= 1
+    assert metrics["learner_adapted_steps"] >= 1 and metrics["learner_recent_triplets"] >= 1
+    assert metrics["learner_trained_fraction"] > metrics["learner_adapted_fraction"]
     log = read_log(folder / "log.csv")
     assert np.isfinite(log["loss"]).any()
     online = json.loads((tmp_path / "run" / "run.json").read_text())["online"]
     assert online["gyro"] == "loss+rotation" and online["loss"]["rotation_weight"] == 0.5
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["catch_up"] == 2
+    synchronous = ["run", "--catch-up", "1", "--checkpoint", str(tmp_path / "ckpt")]
+    assert main([*synchronous, "--out", str(tmp_path / "sync"), "synth:forest_road"]) == 2
+    assert "--catch-up trains on the asynchronous learner's skipped" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------- triplets of the learner
@@ -601,6 +610,73 @@ def test_the_learner_takes_the_predictors_pose_features_for_the_same_step(
     for name, x in shared.nets.state_dict().items():
         if name.startswith(("depth_encoder.", "pose_encoder.")):
             assert torch.equal(x, source[name]), name
+
+
+class _NoPipe:
+    def poll(self, timeout: float) -> bool:
+        raise AssertionError("the mailbox held a job: the pipe is not read")
+
+
+def test_catch_up_hands_the_skipped_triplets_to_the_next_step_and_trains_on_them(
+    nets: Networks,
+) -> None:
+    """With ``catch_up = 2`` the mailbox keeps the last two triplets it replaced and the job
+    carries them, oldest first (none with 0). The step's first loss is the mean of each
+    triplet's own first loss (rows weigh 1/b; computed here by a fresh learner per triplet, so
+    the rows are not jittered), only the current triplet is offered to the buffer, and a step
+    on the predictor's maps of all three rows is the step that encodes them itself."""
+    config = OnlineConfig(
+        update_cycles=1, batch_size=2, min_distance_m=0.3, replay=ReplayConfig(threshold=1.01)
+    )
+    frames = _varying_speed(_frames(9), 2.0)
+    decoders = {f"pose_decoder.{k}": v for k, v in nets.pose_decoder.state_dict().items()}
+    predictor = Predictor(_copy(nets), None, min_distance_m=config.min_distance_m)
+    offered = []
+    with WeightChannel.from_state_dict(decoders) as channel:
+        process = LearnerProcess("unused", channel, LearnerSettings(online=config, catch_up=2))
+        plain = LearnerProcess("unused", channel, LearnerSettings(online=config))
+        for i, frame in enumerate(frames):  # never started: only the main process's side
+            predictor.predict(frame)
+            process.offer(frame, i, predictor.last_pair_feature)
+            plain.offer(frame, i)
+            job = process._pending
+            if job is not None and (not offered or offered[-1].triplet != job.triplet):
+                offered.append(job)
+        assert len(offered) >= 4 and process.skipped == len(offered) - 1
+        job = process._next_job(_NoPipe())  # type: ignore[arg-type]
+        assert not isinstance(job, _Stop) and not process._passed
+        assert plain._next_job(_NoPipe()).recent == ()  # type: ignore[arg-type, union-attr]
+    assert job.triplet == offered[-1].triplet and job.skipped_before == len(offered) - 1
+    assert [r.triplet for r in job.recent] == [j.triplet for j in offered[-3:-1]]
+    recent = [r.gated() for r in job.recent]
+    args = (job.triplet, job.images, job.intrinsics, job.distances_m)
+    alone = []
+    for gated in (job.gated(), *recent):
+        single = Learner(_copy(nets), config)
+        single.begin_sequence("s")
+        alone.append(
+            single.adapt_triplet(
+                gated.indices, gated.images, gated.intrinsics, gated.distances_m
+            ).first_loss
+        )
+    own, shared = Learner(_copy(nets), config), Learner(_copy(nets), config)
+    own.begin_sequence("s")
+    shared.begin_sequence("s")
+    unshared = [dataclasses.replace(r, pose_features=None) for r in recent]
+    a = own.adapt_triplet(*args, recent=unshared)
+    b = shared.adapt_triplet(*args, pose_features=job.pose_features, recent=recent)
+    assert a.recent_triplets == b.recent_triplets == 2 and a.replay_samples == 0
+    assert a.first_loss == pytest.approx(float(np.mean(alone)), rel=1e-4)
+    assert list(own.buffer.keys()) == list(shared.buffer.keys()) == [a.key] and a.added
+    assert b.shared_pose_features and not a.shared_pose_features
+    assert b.losses == pytest.approx(a.losses, rel=1e-5, abs=1e-8)
+    np.testing.assert_allclose(b.pose, a.pose, atol=1e-5)
+    bad = dataclasses.replace(recent[0], images=recent[0].images[:, ::2])
+    i, j, k = bad.indices
+    with pytest.raises(ValueError, match=rf"frames {i}, {j}, {k}\): images"):
+        own.adapt_triplet(*args, recent=[bad])
+    with pytest.raises(ValueError, match="catch_up must be >= 0"):
+        LearnerSettings(catch_up=-1)
 
 
 def test_adapt_triplet_names_the_frames_of_bad_input(nets: Networks) -> None:

@@ -186,6 +186,17 @@ def positive_int(text: str) -> int:
     return value
 
 
+def non_negative_int(text: str) -> int:
+    """An ``int >= 0`` (an argparse ``type``: a usage error naming the flag otherwise)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}")
+    return value
+
+
 def _sequence_spec(text: str) -> str:
     """A sequence spec (an argparse ``type``): the form of a ``synth:`` spec is checked here,
     its domain by :func:`check_sequence_specs`, a path when it is opened."""
@@ -786,6 +797,19 @@ def add_learner_pose_features_option(parser: argparse.ArgumentParser | Any) -> N
         "each kept pair instead of encoding them again (the encoders are frozen: the same step "
         "to float rounding, cheaper; benchmarks/shared_features.py); own: the learner encodes "
         "every pair itself",
+    )
+
+
+def add_catch_up_option(parser: argparse.ArgumentParser | Any) -> None:
+    """``--catch-up N`` for the commands with an asynchronous learner."""
+    parser.add_argument(
+        "--catch-up",
+        type=non_negative_int,
+        default=0,
+        metavar="N",
+        help="beyond the paper: up to N of the triplets the learner skipped since its last "
+        "step join its next step's batch, not jittered and not offered to the replay buffer "
+        "(default 0: the newest triplet alone, the paper's)",
     )
 
 

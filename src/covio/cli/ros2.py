@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from covio.cli.options import (
+    add_catch_up_option,
     add_checkpoint_option,
     add_learner_options,
     add_learner_pose_features_option,
@@ -138,6 +139,7 @@ def _register_node(commands: argparse._SubParsersAction) -> None:
     g.add_argument("--learner-threads", type=int, default=d.learner_threads)
     add_predictor_backend_option(g)
     add_learner_pose_features_option(g)
+    add_catch_up_option(g)
     g.add_argument("--learner-delay-s", type=float, default=0.0, help=argparse.SUPPRESS)
     _add_dds_options(p)
     p.set_defaults(func=run_node)
@@ -228,6 +230,7 @@ def node_settings(args: argparse.Namespace) -> object:
             learner_threads=args.learner_threads,
             predictor_backend=args.predictor_backend,
             share_pose_features=args.learner_pose_features == "predictor",
+            catch_up=args.catch_up,
             depth_hz=args.depth_hz,
             status_hz=args.status_hz,
             camera_to_base=tuple(args.camera_to_base),

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 from covio.cli.commands import add_command_parser
 from covio.cli.options import (
+    add_catch_up_option,
     add_hidden_alias,
     add_learner_pose_features_option,
     add_predictor_backend_option,
@@ -68,6 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--predictor-threads", type=int, default=1, help="torch threads here")
     add_predictor_backend_option(p)
     add_learner_pose_features_option(p)
+    add_catch_up_option(p)
     p.add_argument(
         "--predictor-device",
         default=None,
@@ -105,6 +107,10 @@ def run(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.predictor_threads)
     apply_realtime_defaults(args, args.asynchronous)
+    if args.catch_up and not args.asynchronous:
+        raise OptionError(
+            "--catch-up trains on the asynchronous learner's skipped triplets: it needs --async"
+        )
     with live_view(args) as view:
         if not args.asynchronous:
             adapt_run(args, view, command="run").run(
@@ -156,6 +162,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         "predictor_device": predictor_device,
         "predictor_backend": args.predictor_backend,
         "learner_pose_features": args.learner_pose_features,
+        "catch_up": args.catch_up,
         "online": online.to_dict(),
         "lengths_m": list(lengths_m(args)),
         "skip_bad_frames": args.skip_bad_frames,
@@ -173,6 +180,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         predictor_device=predictor_device,
         predictor_backend=args.predictor_backend,
         share_pose_features=args.learner_pose_features == "predictor",
+        catch_up=args.catch_up,
         drain_s=args.drain_s,
         learner_delay_s=args.learner_delay_s,
         lengths_m=lengths_m(args),

@@ -10,6 +10,7 @@ augmented (:func:`compose_batch`): the losses compare against the un-jittered im
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import numpy as np
 import torch
@@ -104,9 +105,13 @@ def replay_batch(
     )
 
 
-def compose_batch(current: TripletBatch, replay: TripletBatch | None) -> TripletBatch:
+def compose_batch(
+    current: TripletBatch, replay: TripletBatch | None, recent: Sequence[TripletBatch] = ()
+) -> TripletBatch:
     """The update batch: the current triplet (row 0, its own images as the "augmented" ones),
-    then the replay samples; the current triplet alone without any."""
-    if replay is None:
+    then ``recent`` (earlier triplets of the stream, not augmented either), then the replay
+    samples; the current triplet alone without any."""
+    if replay is None and not recent:
         return current
-    return TripletBatch.collate([dataclasses.replace(current, augmented=current.images), replay])
+    rows = [dataclasses.replace(r, augmented=r.images) for r in (current, *recent)]
+    return TripletBatch.collate(rows if replay is None else [*rows, replay])

@@ -62,7 +62,7 @@ def predict_pose(
 def sample_weights(b: int, current_weight: float | None) -> Tensor:
     """``(b,)`` the loss weights of a batch's samples, row 0 the current triplet: ``1/b`` each
     (``current_weight=None``, the paper's), else ``current_weight`` for row 0 and the rest
-    shared equally by the replay samples (all of it to row 0 when ``b = 1``)."""
+    shared equally by the other rows (all of it to row 0 when ``b = 1``)."""
     if current_weight is None or b == 1:
         return torch.full((b,), 1.0 / b, dtype=torch.float64)
     rest = (1.0 - current_weight) / (b - 1)
@@ -146,9 +146,11 @@ class UpdateCycles:
             result: gets the losses, the first loss and the skipped updates.
             seconds: gets ``encode`` and ``cycles`` (wall time in seconds).
             current_pair: ``(3, H, W)`` images ``t−1``, ``t`` (the pose with ``c = 0``).
-            current_pose_features: ``(2, C, h, w)`` PoseNet-encoder maps of row 0's pairs
-                ``(t−2, t−1)``, ``(t−1, t)``, given (the real-time predictor's): only the
-                replay rows' pairs are encoded here.
+            current_pose_features: ``(k, 2, C, h, w)`` PoseNet-encoder maps of the first
+                ``k`` rows' pairs ``(t−2, t−1)``, ``(t−1, t)``, given (the real-time
+                predictor's, for the current triplet and the earlier ones that
+                :meth:`covio.online.Learner.adapt_triplet` takes): only the other rows' pairs
+                are encoded here.
         """
         t0 = time.perf_counter()
         b = batch.batch_size
@@ -198,18 +200,18 @@ class UpdateCycles:
 
     def _pose_features(self, net_images: Tensor, given: Tensor | None) -> Tensor:
         """PoseNet-encoder maps of every pair of the batch, pair-major as
-        :func:`covio.batch.pose_pair_inputs` orders them; row 0's two from ``given`` where
-        set (then only the replay rows run through the encoder)."""
+        :func:`covio.batch.pose_pair_inputs` orders them; the first ``k`` rows' from ``given``
+        ``(k, 2, C, h, w)`` where set (then only the other rows run through the encoder)."""
         if given is None:
             first, second = pose_pair_inputs(net_images)
             return self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
-        b = net_images.shape[0]
-        if b == 1:
-            return given
-        first, second = pose_pair_inputs(net_images[1:])
-        replay = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
-        given = given.to(replay.dtype)
-        return torch.cat([given[:1], replay[: b - 1], given[1:], replay[b - 1 :]], 0)
+        b, k = net_images.shape[0], given.shape[0]
+        if b == k:
+            return torch.cat([given[:, 0], given[:, 1]], 0)
+        first, second = pose_pair_inputs(net_images[k:])
+        rest = self.nets.pose_encoder(torch.cat([first, second], 1))[-1]
+        given = given.to(rest.dtype)
+        return torch.cat([given[:, 0], rest[: b - k], given[:, 1], rest[b - k :]], 0)
 
     def straightforward(
         self,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,7 +35,13 @@ from covio.online.compose import (
 from covio.online.config import OnlineConfig
 from covio.online.cycles import UpdateCycles, predict_pose
 from covio.online.result import StepResult
-from covio.online.triplet import KeptFrame, current_batch, keep_frame, triplet_from_arrays
+from covio.online.triplet import (
+    GatedTriplet,
+    KeptFrame,
+    current_batch,
+    keep_frame,
+    triplet_from_arrays,
+)
 from covio.replay import ReplayBuffer, ReplaySample
 
 __all__ = ["Learner", "freeze_for_adaptation"]
@@ -210,6 +217,7 @@ class Learner:
         distances_m: tuple[float, float] | np.ndarray,
         rotations: np.ndarray | None = None,
         pose_features: np.ndarray | Tensor | None = None,
+        recent: Sequence[GatedTriplet] = (),
     ) -> StepResult:
         """One update step on a triplet gated by the caller (the asynchronous learner's step).
 
@@ -236,6 +244,13 @@ class Learner:
                 the same step up to float rounding; ignored by the straightforward engine and
                 when the learner trains at another resolution (``train_height``/``train_width``).
                 A :class:`ValueError` naming the frames for another shape.
+            recent: beyond the paper: earlier triplets of consecutive kept frames that the
+                caller could not hand over in time (the asynchronous learner's skipped update
+                steps, oldest first), trained on in the same batch right after the current
+                triplet and before the replay samples. Like the current triplet they are not
+                colour-jittered, not offered to the replay buffer, and their
+                ``pose_features`` are used where every one of them and the current triplet
+                have them. Checked as the current triplet is (errors name their frames).
 
         Returns:
             the result for frame ``t``: ``pose`` is ``T_t_{t−1}`` (see ``pose_from``),
@@ -249,7 +264,33 @@ class Learner:
             )
         given = None
         if pose_features is not None:
-            given = self._check_pose_features(indices, pose_features)
+            given = self._check_pose_features(indices, pose_features)[None]
+        earlier = [
+            triplet_from_arrays(
+                r.indices,
+                r.images,
+                r.intrinsics,
+                r.distances_m,
+                self.height,
+                self.width,
+                self.device,
+                r.rotations if self.config.gyro_loss else None,
+            )
+            for r in recent
+        ]
+        if self.config.gyro_loss and any(r.rotations is None for r in recent):
+            raise ValueError(
+                f"adapt_triplet (frames {tuple(indices)}): recent: the gyro loss needs the "
+                "gyro's rotations of every earlier triplet too"
+            )
+        maps = [r.pose_features for r in recent]
+        if given is not None and recent and all(m is not None for m in maps):
+            checked = [
+                self._check_pose_features(r.indices, m)
+                for r, m in zip(recent, maps, strict=True)
+                if m is not None
+            ]
+            given = torch.cat([given, torch.stack(checked)], 0)
         self._history = triplet_from_arrays(
             indices,
             images,
@@ -270,7 +311,7 @@ class Learner:
         )
         seconds = {"prepare": time.perf_counter() - start}
         if self.config.adapt:
-            result.pose = self._adapt(result, seconds, given)
+            result.pose = self._adapt(result, seconds, given, earlier)
         else:
             result.pose = self._predict_pose(self._history[1].tensor, self._history[2].tensor)
         result.buffer_size = len(self.buffer)
@@ -336,11 +377,16 @@ class Learner:
         return tensor.to(self.device, torch.float32)
 
     def _adapt(
-        self, result: StepResult, seconds: dict[str, float], pose_features: Tensor | None = None
+        self,
+        result: StepResult,
+        seconds: dict[str, float],
+        pose_features: Tensor | None = None,
+        recent: Sequence[list[KeptFrame]] = (),
     ) -> np.ndarray:
         """Buffer update, batch, ``c`` cycles; returns the output pose ``T_t_{t−1}``.
-        ``pose_features``: the current triplet's PoseNet-encoder maps, given
-        (:meth:`adapt_triplet`)."""
+        ``pose_features``: ``(k, 2, C, h, w)`` PoseNet-encoder maps of the batch's first ``k``
+        rows (the current triplet, then ``recent``), given (:meth:`adapt_triplet`);
+        ``recent``: earlier triplets' histories, rows after the current one."""
         cfg = self.config
         t0 = time.perf_counter()
         current = current_batch(self._history, self.device)
@@ -360,7 +406,8 @@ class Learner:
             if samples
             else None
         )
-        batch = compose_batch(current, replay)
+        batch = compose_batch(current, replay, [current_batch(h, self.device) for h in recent])
+        result.recent_triplets = len(recent)
         resized = cfg.train_height is not None and cfg.train_width is not None
         if resized:
             assert cfg.train_height is not None and cfg.train_width is not None

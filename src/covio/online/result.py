@@ -43,6 +43,9 @@ class StepResult:
         shared_pose_features: the current triplet's PoseNet-encoder features were given (by the
             real-time predictor, :meth:`covio.online.Learner.adapt_triplet`) and used, not
             computed again.
+        recent_triplets: earlier triplets of the stream in the batch beside the current one
+            (the asynchronous learner's catch-up: :meth:`covio.online.Learner.adapt_triplet`'s
+            ``recent``).
     """
 
     index: int
@@ -64,6 +67,7 @@ class StepResult:
     nonfinite_updates: int = 0
     key: str | None = None
     shared_pose_features: bool = False
+    recent_triplets: int = 0
 
     LOG_COLUMNS = (
         "frame",

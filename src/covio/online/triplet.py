@@ -19,7 +19,14 @@ from covio.batch import TripletBatch, image_to_tensor
 from covio.data.frame import Frame
 from covio.data.resize import resize_frame
 
-__all__ = ["KeptFrame", "current_batch", "keep_frame", "triplet_from_arrays", "triplet_rotations"]
+__all__ = [
+    "GatedTriplet",
+    "KeptFrame",
+    "current_batch",
+    "keep_frame",
+    "triplet_from_arrays",
+    "triplet_rotations",
+]
 
 
 @dataclass
@@ -43,6 +50,30 @@ class KeptFrame:
     intrinsics: np.ndarray
     distance_m: float
     gyro_rotation: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class GatedTriplet:
+    """A triplet of consecutive kept frames gated by the caller, as
+    :meth:`covio.online.Learner.adapt_triplet` takes it (the arguments of
+    :func:`triplet_from_arrays`, and PoseNet-encoder maps of its two pairs where known).
+
+    Attributes:
+        indices: ``(t−2, t−1, t)``, increasing.
+        images: ``(3, H, W, 3)`` uint8 RGB at network resolution, oldest first.
+        intrinsics: ``(3, 3, 3)`` or ``(3, 3)`` pixels at network resolution.
+        distances_m: ``(2,)`` IMU distances ``t−2 → t−1``, ``t−1 → t``.
+        rotations: ``(2, 3)`` the gyro's turns of the same pairs, or ``None``.
+        pose_features: ``(2, C, H/32, W/32)`` PoseNet's frozen-encoder maps of the pairs, or
+            ``None``.
+    """
+
+    indices: tuple[int, int, int]
+    images: np.ndarray
+    intrinsics: np.ndarray
+    distances_m: tuple[float, float] | np.ndarray
+    rotations: np.ndarray | None = None
+    pose_features: np.ndarray | Tensor | None = None
 
 
 def keep_frame(

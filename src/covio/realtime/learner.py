@@ -11,6 +11,13 @@ that triplet (:meth:`covio.online.Learner.adapt_triplet`): the same frames, dist
 buffer update as the synchronous learner at frame ``t``, so every update sees the baseline the
 predictor sees, however long an update takes. The replay buffer only sees triplets trained on.
 
+Catch-up (beyond the paper, ``LearnerSettings.catch_up = n``, off by default): the mailbox
+also keeps the last ``n`` triplets it replaced since the learner took one, and the job hands
+them over with the newest, which trains on them in the same batch (after the current triplet,
+before any replay sample; :meth:`covio.online.Learner.adapt_triplet`'s ``recent``): a learner
+that has fallen behind still sees the skipped part of the drive, at the cost of a larger batch.
+They are counted as skipped update steps all the same, and in ``LearnerReport.recent``.
+
 Protocol over one :func:`multiprocessing.Pipe` (child → parent): ``_Ready`` once loaded,
 ``LearnerReport`` after every step, ``_Failed`` with the traceback before a crash exit,
 ``_Saved`` after a final save; (parent → child) ``_Job`` or ``_Stop``. The child exits when the
@@ -25,6 +32,7 @@ unless a saved state is given); the gate and the kept frames live on in the main
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 import multiprocessing as mp
@@ -47,6 +55,7 @@ from covio.inertial import RotationIntegrator, so3_log
 from covio.models.bundle import Networks
 from covio.models.checkpoint import load_checkpoint
 from covio.online import Learner, OnlineConfig
+from covio.online.triplet import GatedTriplet
 from covio.realtime.channel import ChannelSpec, WeightChannel
 
 __all__ = [
@@ -72,6 +81,9 @@ class LearnerSettings:
         start_timeout_s: how long :meth:`LearnerProcess.start` waits for the child to load.
         device: where the learner's networks run (``"auto"``, ``"cpu"``, ``"cuda:N"``); it may
             differ from the predictor's. Its precision is ``online.precision``.
+        catch_up: beyond the paper: up to this many of the triplets skipped since the
+            learner's last step join its next step's batch (module docstring; 0: none, the
+            newest triplet alone, as the paper's asynchronous variant).
     """
 
     online: OnlineConfig = field(default_factory=OnlineConfig)
@@ -81,8 +93,13 @@ class LearnerSettings:
     extra_delay_s: float = 0.0
     start_timeout_s: float = 120.0
     device: str = "cpu"
+    catch_up: int = 0
 
     def __post_init__(self) -> None:
+        if isinstance(self.catch_up, bool) or not isinstance(self.catch_up, int):
+            raise ValueError(f"catch_up must be an integer >= 0, got {self.catch_up!r}")
+        if self.catch_up < 0:
+            raise ValueError(f"catch_up must be >= 0, got {self.catch_up}")
         if self.publish_every < 1:
             raise ValueError(f"publish_every must be >= 1, got {self.publish_every}")
         if self.num_threads < 1:
@@ -107,6 +124,7 @@ class LearnerReport:
         buffer_size: replay-buffer size after the step.
         shared_pose_features: the step took the predictor's PoseNet-encoder maps of its two
             pairs instead of encoding them again.
+        recent: earlier (skipped) triplets it trained on in the same batch (catch-up).
         finished_at_s: ``time.monotonic()`` of the parent when the report arrived.
     """
 
@@ -124,6 +142,7 @@ class LearnerReport:
     buffer_size: int
     finished_at_s: float = math.nan
     shared_pose_features: bool = False
+    recent: int = 0
 
 
 @dataclass(frozen=True)
@@ -151,6 +170,17 @@ class _Job:
     waited_s: float
     rotations: np.ndarray | None = None  # (2, 3) the gyro's turns of the same pairs (gyro loss)
     pose_features: np.ndarray | None = None  # (2, C, h, w) the predictor's maps of both pairs
+    recent: tuple[_Job, ...] = ()  # catch-up: triplets skipped since the last step, oldest first
+
+    def gated(self) -> GatedTriplet:
+        return GatedTriplet(
+            self.triplet,
+            self.images,
+            self.intrinsics,
+            self.distances_m,
+            self.rotations,
+            self.pose_features,
+        )
 
 
 @dataclass(frozen=True)
@@ -223,6 +253,7 @@ def _learner_main(
                 job.distances_m,
                 job.rotations,
                 job.pose_features,
+                [r.gated() for r in job.recent],
             )
             if settings.extra_delay_s > 0:
                 time.sleep(settings.extra_delay_s)
@@ -248,6 +279,7 @@ def _learner_main(
                     published_version=published_version,
                     buffer_size=result.buffer_size,
                     shared_pose_features=result.shared_pose_features,
+                    recent=result.recent_triplets,
                 )
             )
     except (EOFError, BrokenPipeError, ConnectionResetError):
@@ -314,6 +346,7 @@ class LearnerProcess:
         self._thread: threading.Thread | None = None
         self._cond = threading.Condition()
         self._pending: _Job | None = None
+        self._passed: collections.deque[_Job] = collections.deque(maxlen=settings.catch_up)
         self._pending_since = 0.0
         self._skipped_since_taken = 0
         self._busy = False
@@ -494,6 +527,8 @@ class LearnerProcess:
             if self._pending is not None:
                 self.skipped += 1
                 self._skipped_since_taken += 1
+                if self.settings.catch_up:
+                    self._passed.append(self._pending)
             self._pending = dataclasses.replace(job, skipped_before=self._skipped_since_taken)
             self._pending_since = time.monotonic()
             self._cond.notify_all()
@@ -519,6 +554,7 @@ class LearnerProcess:
             if self._pending is None:
                 return False
             self._pending = None
+            self._passed.clear()
             self.skipped += 1
             self._skipped_since_taken += 1
             return True
@@ -533,12 +569,14 @@ class LearnerProcess:
                     return _Stop(self._save_to)
                 if self._pending is not None:
                     pending = self._pending
+                    recent = tuple(self._passed)
                     self._pending = None
+                    self._passed.clear()
                     self._skipped_since_taken = 0
                     self.taken += 1
                     self._busy = True
                     return dataclasses.replace(
-                        pending, waited_s=time.monotonic() - self._pending_since
+                        pending, waited_s=time.monotonic() - self._pending_since, recent=recent
                     )
                 self._cond.wait(0.05)
             if conn.poll(0):

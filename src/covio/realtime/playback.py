@@ -129,9 +129,12 @@ class PlaybackResult:
 
     def metrics(self) -> dict[str, float | int | str | None]:
         """Summary numbers: latency percentiles, the learner's update steps (offered, skipped,
-        adapted and the adapted fraction = adapted / offered), updates, versions."""
+        adapted and the adapted fraction = adapted / offered; with catch-up the skipped
+        triplets trained on beside them, and the trained fraction = (adapted + those) /
+        offered), updates, versions."""
         latency = np.array([e.latency_s for e in self.estimates])
         adapted = [r for r in self.reports if r.adapted]
+        recent = sum(r.recent for r in adapted)  # skipped triplets trained on (catch-up)
         return {
             "frames": len(self.estimates),
             "wall_s": self.wall_s,
@@ -148,6 +151,10 @@ class PlaybackResult:
                 len(adapted) / self.triplets if self.triplets else math.nan
             ),
             "learner_shared_pose_features": sum(r.shared_pose_features for r in adapted),
+            "learner_recent_triplets": recent,
+            "learner_trained_fraction": (
+                (len(adapted) + recent) / self.triplets if self.triplets else math.nan
+            ),
             "learner_updates": self.reports[-1].updates if self.reports else 0,
             "learner_steps_per_s": len(adapted) / self.wall_s if self.wall_s > 0 else math.nan,
             "weights_versions_used": len({e.weights_version for e in self.estimates}),

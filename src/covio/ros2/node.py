@@ -128,6 +128,8 @@ class NodeSettings:
             ``onnxruntime``; :class:`covio.realtime.Predictor`); the status names the one running.
         share_pose_features: the learner takes the predictor's PoseNet-encoder maps of each
             kept pair (:attr:`covio.realtime.RealtimeConfig.share_pose_features`).
+        catch_up: up to this many skipped triplets join the learner's next step
+            (:attr:`covio.realtime.LearnerSettings.catch_up`; 0: none).
         depth_hz: the depth topic's maximum rate (0: no depth).
         status_hz: the status topic's rate.
         camera_to_base: ``T_base_cam`` as ``x y z qx qy qz qw``.
@@ -156,6 +158,7 @@ class NodeSettings:
     learner_threads: int = 1
     predictor_backend: str = "torch"
     share_pose_features: bool = True
+    catch_up: int = 0
     depth_hz: float = 1.0
     status_hz: float = 1.0
     camera_to_base: tuple[float, ...] = field(default_factory=_default_extrinsic)
@@ -330,6 +333,7 @@ class CovioNode:
                 num_threads=settings.learner_threads,
                 sequence_name=f"ros2-{self.deployment}",
                 extra_delay_s=settings.learner_delay_s,
+                catch_up=int(settings.catch_up),
             ),
             adapt=online.adapt,
             predictor_backend=settings.predictor_backend,  # type: ignore[arg-type]
@@ -502,6 +506,7 @@ class CovioNode:
             "learner_skipped": odometry.skipped_steps,
             "learner_adapted_steps": sum(1 for r in reports if r.adapted),
             "learner_shared_pose_features": sum(r.shared_pose_features for r in reports),
+            "learner_recent_triplets": sum(r.recent for r in reports if r.adapted),
             "adapted_fraction": None
             if learner is None or math.isnan(learner.adapted_fraction)
             else learner.adapted_fraction,

@@ -139,6 +139,8 @@ class RealtimeRun:
             (:class:`covio.realtime.Predictor`; each sequence's metrics name the one that ran).
         share_pose_features: the learner takes the predictor's PoseNet-encoder maps
             (:attr:`covio.realtime.RealtimeConfig.share_pose_features`).
+        catch_up: up to this many skipped triplets join the learner's next step
+            (:attr:`covio.realtime.LearnerSettings.catch_up`).
         drain_s: after the last frame, wait up to this long for the learner's step.
         learner_delay_s: extra sleep per learner step (to slow it down in tests).
         lengths_m: KITTI segment lengths of the metrics.
@@ -159,6 +161,7 @@ class RealtimeRun:
     predictor_device: str = "cpu"
     predictor_backend: PredictorBackend = "torch"
     share_pose_features: bool = True
+    catch_up: int = 0
     drain_s: float = 0.0
     learner_delay_s: float = 0.0
     lengths_m: tuple[float, ...] = DEFAULT_LENGTHS_M
@@ -196,6 +199,7 @@ class RealtimeRun:
                 sequence_name=name,
                 extra_delay_s=self.learner_delay_s,
                 device=self.learner_device,
+                catch_up=self.catch_up,
             )
             config = RealtimeConfig(
                 learner=settings,
