@@ -21,6 +21,10 @@ provenance record (model hash, commit, machine, date), to
 ``benchmarks/results/inertial_baselines.json`` (``--out``), and prints a table::
 
     .venv/bin/python benchmarks/inertial_baselines.py [--checkpoint CKPT] [--frames 80]
+
+``--gyro-loss-weight MU`` sets μ of the gyro-loss modes (default 1, the CLI's); with another
+value their rows are named ``"<mode> (mu=MU)"``, so that a weight study adds rows beside the
+default's instead of replacing them.
 """
 
 from __future__ import annotations
@@ -122,6 +126,13 @@ def main() -> int:
     parser.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
     parser.add_argument("--drives", nargs="+", default=None, help="only these drives (names)")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--gyro-loss-weight",
+        type=float,
+        default=GYRO_LOSS_WEIGHT,
+        metavar="MU",
+        help="mu of the gyro-loss modes (module docstring)",
+    )
     args = parser.parse_args()
 
     import torch
@@ -147,14 +158,17 @@ def main() -> int:
         results[drive] = {k: v for k, v in results.get(drive, {}).items() if k != "provenance"}
         for mode in args.modes:
             settings = dict(MODES[mode])
+            row_name = mode
             if "loss" in settings.get("gyro", "off"):
-                settings["loss"] = LossConfig(rotation_weight=GYRO_LOSS_WEIGHT)
+                settings["loss"] = LossConfig(rotation_weight=args.gyro_loss_weight)
+                if args.gyro_loss_weight != GYRO_LOSS_WEIGHT:
+                    row_name = f"{mode} (mu={args.gyro_loss_weight:g})"
             config = OnlineConfig(**settings)
             learner = Learner(copy.deepcopy(source), config, device="cpu")
             start = time.perf_counter()
             record = run_learner_on(learner, frames, drive)
             metrics = sequence_metrics(record, LENGTHS_M)
-            results[drive][mode] = {
+            results[drive][row_name] = {
                 "t_err_percent": metrics.get("t_err_percent"),
                 "r_err_deg_per_100m": metrics.get("r_err_deg_per_100m"),
                 "ate_m": metrics.get("ate_m"),
@@ -165,9 +179,9 @@ def main() -> int:
                 "commit": stamp["code"]["commit"],
                 "date": stamp.get("date"),
             }
-            row = results[drive][mode]
+            row = results[drive][row_name]
             print(
-                f"{drive:18s} {mode:20s} t_err {row['t_err_percent']}  r_err "
+                f"{drive:18s} {row_name:20s} t_err {row['t_err_percent']}  r_err "
                 f"{row['r_err_deg_per_100m']}  ({row['seconds']} s)",
                 flush=True,
             )

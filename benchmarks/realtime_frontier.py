@@ -31,8 +31,16 @@ mean goes before it if its learner is cheaper per frame. If none adapts half the
 every drive, the one with the highest smallest adapted fraction among those whose mean t_err is
 below only-source's.
 
+With ``--gyro-loss-weight MU`` (issue "The inertial part of visual-inertial": the accuracy of
+the asynchronous gyro loss) the KITTI excerpts are opened with ``--gyro-from-poses`` (speed and
+a noisy 100 Hz gyro from the ground-truth poses; the synthetic drives have their own IMU) and
+every chosen setting runs twice, without and with ``--gyro loss`` at weight ``MU`` (rows
+``"<setting> + gyro loss"``), so that the two are compared on the same drives in the same run;
+no default is chosen from such a run.
+
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/realtime_frontier.py \\
-        [--checkpoint CKPT] [--out benchmarks/results/realtime_frontier.json]
+        [--checkpoint CKPT] [--out benchmarks/results/realtime_frontier.json] \\
+        [--settings NAME ...] [--gyro-loss-weight MU]
 """
 
 from __future__ import annotations
@@ -53,6 +61,7 @@ from covio.evaluation.errors import EvaluationError
 from covio.evaluation.kitti import kitti_errors
 from covio.evaluation.trajectory import Trajectory
 from covio.io import atomic_write_text
+from covio.losses import LossConfig
 from covio.models.bundle import Networks
 from covio.online import Learner, OnlineConfig
 from covio.provenance import cpu_description, provenance
@@ -121,7 +130,7 @@ def _copy(nets: Networks) -> Networks:
     return copy.eval()
 
 
-def drives(height: int, width: int) -> dict[str, list[Frame]]:
+def drives(height: int, width: int, gyro: bool = False) -> dict[str, list[Frame]]:
     from covio.data.sources import open_source
     from covio.synth import SyntheticSequence
 
@@ -140,7 +149,8 @@ def drives(height: int, width: int) -> dict[str, list[Frame]]:
                 height=height,
                 width=width,
                 nominal_rate_hz=RATE_HZ,
-                speed_from_poses=True,
+                speed_from_poses=not gyro,
+                gyro_from_poses=gyro,
             )
         (sequence,) = opened if isinstance(opened, list) else [opened]
         found[name] = [sequence[i] for i in range(len(sequence))]
@@ -274,6 +284,13 @@ def main() -> int:
     parser.add_argument("--checkpoint", default="shipped")
     parser.add_argument("--out", type=Path, default=HERE / "results" / "realtime_frontier.json")
     parser.add_argument("--settings", nargs="+", default=None, help="only these (names)")
+    parser.add_argument(
+        "--gyro-loss-weight",
+        type=float,
+        default=None,
+        metavar="MU",
+        help="run each setting also with --gyro loss at this weight (module docstring)",
+    )
     args = parser.parse_args()
     from covio.models.checkpoint import load_checkpoint
 
@@ -285,7 +302,16 @@ def main() -> int:
         settings["c1 b3 bf16"] = {"update_cycles": 1, "batch_size": 3, "precision": "bf16"}
     if args.settings:
         settings = {k: v for k, v in settings.items() if k in args.settings}
-    found = drives(nets.config.height, nets.config.width)
+    gyro = args.gyro_loss_weight is not None
+    if gyro:
+        settings = {
+            **settings,
+            **{
+                f"{k} + gyro loss": {**v, "gyro": "loss", "rotation_weight": args.gyro_loss_weight}
+                for k, v in settings.items()
+            },
+        }
+    found = drives(nets.config.height, nets.config.width, gyro)
     results: dict[str, dict[str, Any]] = {}
     for name, frames in found.items():
         results[name] = {"frames": len(frames)}
@@ -298,6 +324,9 @@ def main() -> int:
         for setting, values in settings.items():
             values = dict(values)
             catch_up = int(values.pop("catch_up", 0))
+            if "rotation_weight" in values:
+                loss = LossConfig(rotation_weight=float(values.pop("rotation_weight")))
+                values["loss"] = loss
             online = dataclasses.replace(OnlineConfig(), **values)
             results[name][setting] = asynchronous(nets, frames, online, name, catch_up)
             print(name, setting, results[name][setting], flush=True)
@@ -305,13 +334,15 @@ def main() -> int:
         "what": "asynchronous CoVIO at 10 Hz per setting and drive (one run each), against "
         "only-source and synchronous CoVIO (c=5, b=3, 2 threads, no time limit)",
         "lengths_m": list(LENGTHS_M),
+        "kitti_inertial": "--gyro-from-poses" if gyro else "--speed-from-poses",
         "settings": settings,
         "results": results,
         "provenance": provenance(args.checkpoint),
     }
     if results and settings:
-        out["choice"] = choose(results, list(settings))
-        print("chosen:", json.dumps(out["choice"], indent=1), flush=True)
+        if not gyro:
+            out["choice"] = choose(results, list(settings))
+            print("chosen:", json.dumps(out["choice"], indent=1), flush=True)
         plot(results, list(settings), args.out.with_suffix(".png"))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(out, indent=2) + "\n")
