@@ -28,7 +28,7 @@ from covio.realtime import (
     WeightChannel,
     WeightLayout,
 )
-from covio.realtime.learner import LearnerProcess, _Stop
+from covio.realtime.learner import LearnerProcess, _Job, _Stop
 from covio.realtime.playback import play
 from covio.replay import ReplayConfig
 
@@ -545,6 +545,32 @@ def test_adapt_triplet_is_the_synchronous_step_on_the_same_triplet(nets: Network
         assert torch.equal(x, y), name
 
 
+def _decoder_channel(nets: Networks) -> WeightChannel:
+    decoders = {f"pose_decoder.{k}": v for k, v in nets.pose_decoder.state_dict().items()}
+    return WeightChannel.from_state_dict(decoders)
+
+
+def _offer_all(
+    process: LearnerProcess,
+    predictor: Predictor,
+    frames: list[Frame],
+    also: LearnerProcess | None = None,
+) -> list[_Job]:
+    """Every frame through the predictor and into ``process`` (never started: only the main
+    process's side; ``also`` gets the frames without the maps); the distinct triplets that
+    entered its mailbox, in order."""
+    jobs: list[_Job] = []
+    for i, frame in enumerate(frames):
+        predictor.predict(frame)
+        process.offer(frame, i, predictor.last_pair_feature)
+        if also is not None:
+            also.offer(frame, i)
+        job = process._pending
+        if job is not None and (not jobs or jobs[-1].triplet != job.triplet):
+            jobs.append(job)
+    return jobs
+
+
 def test_the_learner_takes_the_predictors_pose_features_for_the_same_step(
     nets: Networks,
 ) -> None:
@@ -555,17 +581,10 @@ def test_the_learner_takes_the_predictors_pose_features_for_the_same_step(
         update_cycles=2, batch_size=2, min_distance_m=0.3, replay=ReplayConfig(threshold=1.01)
     )
     frames = _varying_speed(_frames(9), 2.0)
-    decoders = {f"pose_decoder.{k}": v for k, v in nets.pose_decoder.state_dict().items()}
     predictor = Predictor(_copy(nets), None, min_distance_m=config.min_distance_m)
-    jobs = []
-    with WeightChannel.from_state_dict(decoders) as channel:
+    with _decoder_channel(nets) as channel:
         process = LearnerProcess("unused", channel, LearnerSettings(online=config))
-        for i, frame in enumerate(frames):  # never started: only the main process's side
-            predictor.predict(frame)
-            process.offer(frame, i, predictor.last_pair_feature)
-            job = process._pending
-            if job is not None and (not jobs or jobs[-1].triplet != job.triplet):
-                jobs.append(job)
+        jobs = _offer_all(process, predictor, frames)
         # A pair that is not the learner's (another earlier frame) is not kept.
         unshared = LearnerProcess("unused", channel, LearnerSettings(online=config))
         for i, frame in enumerate(frames[:5]):
@@ -629,19 +648,11 @@ def test_catch_up_hands_the_skipped_triplets_to_the_next_step_and_trains_on_them
         update_cycles=1, batch_size=2, min_distance_m=0.3, replay=ReplayConfig(threshold=1.01)
     )
     frames = _varying_speed(_frames(9), 2.0)
-    decoders = {f"pose_decoder.{k}": v for k, v in nets.pose_decoder.state_dict().items()}
     predictor = Predictor(_copy(nets), None, min_distance_m=config.min_distance_m)
-    offered = []
-    with WeightChannel.from_state_dict(decoders) as channel:
+    with _decoder_channel(nets) as channel:
         process = LearnerProcess("unused", channel, LearnerSettings(online=config, catch_up=2))
         plain = LearnerProcess("unused", channel, LearnerSettings(online=config))
-        for i, frame in enumerate(frames):  # never started: only the main process's side
-            predictor.predict(frame)
-            process.offer(frame, i, predictor.last_pair_feature)
-            plain.offer(frame, i)
-            job = process._pending
-            if job is not None and (not offered or offered[-1].triplet != job.triplet):
-                offered.append(job)
+        offered = _offer_all(process, predictor, frames, also=plain)
         assert len(offered) >= 4 and process.skipped == len(offered) - 1
         job = process._next_job(_NoPipe())  # type: ignore[arg-type]
         assert not isinstance(job, _Stop) and not process._passed
