@@ -53,3 +53,31 @@ def test_an_explicit_flag_wins_over_the_real_time_settings(argv, key, value) -> 
     if key == "train_width":
         others.pop("train_height")
     assert {k: v for k, v in settings(config).items() if k in others} == others
+
+
+def test_the_real_time_precision_is_bf16_only_on_amx_cpus_where_the_check_held() -> None:
+    from covio.realtime.defaults import realtime_precision
+
+    assert realtime_precision("cpu", amx_bf16=True, accuracy_holds=True)[0] == "bf16"
+    precision, why = realtime_precision("cpu", amx_bf16=False, accuracy_holds=True)
+    assert precision == "fp32" and "no AMX-BF16" in why
+    precision, why = realtime_precision("cpu", amx_bf16=True, accuracy_holds=False)
+    assert precision == "fp32" and "failed" in why
+    assert realtime_precision("cuda", amx_bf16=True, accuracy_holds=True)[0] == "fp32"
+
+
+def test_the_cli_fills_the_precision_from_the_cpu_for_the_real_time_settings_only(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import covio.provenance
+    import covio.realtime.defaults
+
+    monkeypatch.setattr(covio.realtime.defaults, "BF16_ACCURACY_HOLDS", True)
+    monkeypatch.setattr(covio.provenance, "cpu_description", lambda: {"amx_bf16": True})
+    device = ("--device", "cpu")
+    assert config_of("--async", *device).precision == "bf16"
+    assert config_of("--async", *device, "--precision", "fp32").precision == "fp32"
+    assert config_of("--async", *device, "--paper-settings").precision == "fp32"
+    assert config_of(*device).precision == "fp32"
+    monkeypatch.setattr(covio.provenance, "cpu_description", lambda: {"amx_bf16": False})
+    assert config_of("--async", *device).precision == "fp32"

@@ -770,7 +770,15 @@ def add_realtime_learner_options(parser: argparse.ArgumentParser) -> None:
         "covio.realtime.defaults; explicit --update-cycles/--batch-size/--frozen-depth-stages/"
         "--train-height win)",
     )
-    parser.set_defaults(update_cycles=None, batch_size=None)
+    parser.set_defaults(update_cycles=None, batch_size=None, precision=None)
+    for action in parser._actions:
+        if action.dest == "precision":
+            action.help = (
+                f"{PRECISION_HELP}; default with the real-time settings: bf16 on a CPU with "
+                "AMX-BF16 units where bf16 passed benchmarks/realtime_precision.py's accuracy "
+                "check, else fp32 (covio.realtime.defaults.realtime_precision); fp32 with "
+                "--paper-settings"
+            )
 
 
 def add_predictor_backend_option(parser: argparse.ArgumentParser | Any) -> None:
@@ -815,11 +823,25 @@ def add_catch_up_option(parser: argparse.ArgumentParser | Any) -> None:
 
 def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> None:
     """Fill the learner options that :func:`add_realtime_learner_options` left unset: the
-    real-time settings where ``asynchronous`` and not ``--paper-settings``, else the paper's."""
+    real-time settings where ``asynchronous`` and not ``--paper-settings``, else the paper's;
+    an unset ``--precision`` by :func:`covio.realtime.defaults.realtime_precision` for the
+    real-time settings (fp32 otherwise), with the reason in ``args.precision_choice``."""
     from covio.online import OnlineConfig
     from covio.realtime.defaults import PAPER_LEARNER, REALTIME_LEARNER
 
-    preset = REALTIME_LEARNER if asynchronous and not args.paper_settings else PAPER_LEARNER
+    realtime = asynchronous and not args.paper_settings
+    preset = REALTIME_LEARNER if realtime else PAPER_LEARNER
+    if getattr(args, "precision", "fp32") is None:
+        args.precision, args.precision_choice = "fp32", "fp32 (the paper's)"
+        if realtime:
+            from covio.accel import resolve_device
+            from covio.realtime.defaults import realtime_precision
+
+            try:
+                device_type = resolve_device(args.device).type
+            except ValueError:  # resolve_device_option names the bad --device later
+                device_type = "cpu"
+            args.precision, args.precision_choice = realtime_precision(device_type)
     defaults = OnlineConfig()
     for key in ("update_cycles", "batch_size", "frozen_depth_stages"):
         if getattr(args, key) is None:

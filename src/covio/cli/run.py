@@ -162,6 +162,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         "predictor_device": predictor_device,
         "predictor_backend": args.predictor_backend,
         "learner_pose_features": args.learner_pose_features,
+        "precision_choice": getattr(args, "precision_choice", "given on the command line"),
         "catch_up": args.catch_up,
         "online": online.to_dict(),
         "lengths_m": list(lengths_m(args)),

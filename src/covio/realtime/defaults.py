@@ -16,8 +16,15 @@ import dataclasses
 from typing import Any
 
 from covio.online import OnlineConfig
+from covio.precisions import Precision
 
-__all__ = ["PAPER_LEARNER", "REALTIME_LEARNER", "realtime_online_config"]
+__all__ = [
+    "BF16_ACCURACY_HOLDS",
+    "PAPER_LEARNER",
+    "REALTIME_LEARNER",
+    "realtime_online_config",
+    "realtime_precision",
+]
 
 PAPER_LEARNER: dict[str, Any] = {"update_cycles": 5, "batch_size": 3, "frozen_depth_stages": 0}
 # benchmarks/results/realtime_frontier.json (2026-12-23, commit c04e2b2, AMD EPYC Zen 2, 2 cores,
@@ -35,3 +42,36 @@ REALTIME_LEARNER: dict[str, Any] = {"update_cycles": 1, "batch_size": 1, "frozen
 def realtime_online_config(config: OnlineConfig, *, paper: bool = False) -> OnlineConfig:
     """``config`` with the asynchronous defaults (or the paper's settings with ``paper``)."""
     return dataclasses.replace(config, **(PAPER_LEARNER if paper else REALTIME_LEARNER))
+
+
+# benchmarks/results/realtime_precision.json: whether bfloat16 keeps the real-time learner's and
+# the predictor's t_err within 10 % or 0.5 points of float32's on every drive (the rule in
+# benchmarks/realtime_precision.py). None: not measured with the shipped model.
+BF16_ACCURACY_HOLDS: bool | None = None
+
+
+def realtime_precision(
+    device_type: str, amx_bf16: bool | None = None, accuracy_holds: bool | None = None
+) -> tuple[Precision, str]:
+    """The asynchronous learner's (and its predictor's) precision where none is given, and why:
+    ``"bf16"`` on a CPU with AMX-BF16 matrix units where bfloat16 passed the accuracy check
+    (:data:`BF16_ACCURACY_HOLDS`), else ``"fp32"`` (on a CPU without AMX bf16 is emulated and
+    several times slower; on CUDA fp32 is the paper's). ``amx_bf16``: whether the CPU has the
+    units (default: read from ``/proc/cpuinfo``, :func:`covio.provenance.cpu_description`);
+    ``accuracy_holds``: default :data:`BF16_ACCURACY_HOLDS`."""
+    if device_type != "cpu":
+        return "fp32", f"fp32 on {device_type} (the paper's)"
+    if amx_bf16 is None:
+        from covio.provenance import cpu_description
+
+        amx_bf16 = bool(cpu_description()["amx_bf16"])
+    if not amx_bf16:
+        return "fp32", "fp32: this CPU has no AMX-BF16 units (bf16 would be emulated, slower)"
+    holds = BF16_ACCURACY_HOLDS if accuracy_holds is None else accuracy_holds
+    if not holds:
+        checked = "failed" if holds is False else "has not been run for"
+        return "fp32", (
+            f"fp32: this CPU has AMX-BF16 units, but bf16's accuracy check {checked} the "
+            "shipped model (benchmarks/realtime_precision.py)"
+        )
+    return "bf16", "bf16: this CPU has AMX-BF16 units and bf16 passed the accuracy check"

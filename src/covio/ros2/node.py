@@ -407,7 +407,8 @@ class CovioNode:
                 settings.gyro_source
             ]
             + f" → {prefix}/odometry, path, depth, status; learner "
-            f"{'on' if online.adapt else 'off'}; TF {'on' if self.tf else 'off (no tf2_msgs)'}"
+            f"{'on' if online.adapt else 'off'} ({online.precision}); "
+            f"TF {'on' if self.tf else 'off (no tf2_msgs)'}"
         )
 
     # ------------------------------------------------------------------ outputs
@@ -501,6 +502,7 @@ class CovioNode:
             "pending": self.pairer.pending,
             "learner_status": odometry.learner_status,
             "predictor_backend": None if odometry.predictor is None else odometry.predictor.backend,
+            "precision": odometry.config.learner.online.precision,
             "learner_triplets": odometry.learner_triplets,
             "learner_took": len(reports),
             "learner_skipped": odometry.skipped_steps,
