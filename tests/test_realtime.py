@@ -430,6 +430,7 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
 
     save_checkpoint(nets, tmp_path / "ckpt")
     argv = ["run", "--async", "--rate-hz", "10", "--checkpoint", str(tmp_path / "ckpt")]
+    argv += ["--precision", "fp32"]  # not the CPU-chosen default: fp32 references
     argv += ["--out", str(tmp_path / "run"), "--update-cycles", "1", "--batch-size", "2"]
     argv += ["--lengths-m", "5", "10", "--learner-delay-s", "0.5", "synth:sunny_city:frames=24"]
     argv += ["--predictor-backend", "auto"]
@@ -483,6 +484,7 @@ def test_covio_run_async_trains_with_the_gyro_loss(
 
     save_checkpoint(nets, tmp_path / "ckpt")
     argv = ["run", "--async", "--rate-hz", "10", "--checkpoint", str(tmp_path / "ckpt")]
+    argv += ["--precision", "fp32"]  # not the CPU-chosen default: fp32 references
     argv += ["--out", str(tmp_path / "run"), "--update-cycles", "1", "--batch-size", "1"]
     argv += ["--gyro", "loss+rotation", "--gyro-loss-weight", "0.5", "--no-weights"]
     argv += ["--lengths-m", "5", "--predictor-backend", "torch", "--drain-s", "30"]
@@ -761,6 +763,7 @@ def test_covio_run_async_on_the_kitti_excerpt_logs_consecutive_triplets(
 
     save_checkpoint(nets, tmp_path / "ckpt")
     argv = ["run", "--async", "--checkpoint", str(tmp_path / "ckpt"), "--out", str(tmp_path)]
+    argv += ["--precision", "fp32"]  # not the CPU-chosen default: fp32 references
     argv += ["--update-cycles", "1", "--batch-size", "2", "--lengths", "10,20", "--no-weights"]
     argv += ["--learner-delay", "0.2", "--nominal-rate-hz", "10", "--speed-from-poses"]
     argv += ["--predictor-backend", "torch"]

@@ -388,7 +388,10 @@ def _session(tmp: Path, name: str, domain: int, node_args: list[str], frames: in
     """Node + listener, then the player once the listener sees the node; returns what the
     listener received and the node's log."""
     node_log, out = tmp / f"{name}-node.log", tmp / f"{name}-listener.json"
-    node = _covio(["node", "--domain-id", str(domain), "--status-hz", "4", *node_args], node_log)
+    # fp32 pinned: the poses are compared with fp32 references (on a CPU with AMX-BF16 the
+    # real-time default would be bf16, covio.realtime.defaults.realtime_precision).
+    argv = ["node", "--domain-id", str(domain), "--status-hz", "4", "--precision", "fp32"]
+    node = _covio([*argv, *node_args], node_log)
     listener = subprocess.Popen(
         [sys.executable, "-c", LISTENER, str(domain), "240", str(frames), str(out)],
         stdout=subprocess.PIPE,

@@ -44,10 +44,12 @@ def realtime_online_config(config: OnlineConfig, *, paper: bool = False) -> Onli
     return dataclasses.replace(config, **(PAPER_LEARNER if paper else REALTIME_LEARNER))
 
 
-# benchmarks/results/realtime_precision.json: whether bfloat16 keeps the real-time learner's and
-# the predictor's t_err within 10 % or 0.5 points of float32's on every drive (the rule in
-# benchmarks/realtime_precision.py). None: not measured with the shipped model.
-BF16_ACCURACY_HOLDS: bool | None = None
+# benchmarks/results/realtime_precision.json (2026-12-23, commit fda7db4, AMD EPYC Zen 2 without
+# AMX, so bf16 emulated: numerics only): bfloat16 kept the real-time default learner's (run
+# synchronously, every kept triplet adapted) and only-source's t_err within 10 % or 0.5 points
+# of float32's on all four drives (the rule in benchmarks/realtime_precision.py; the largest
+# gap 0.42 points, 4.7 %, on the highway drive). None would mean: not measured.
+BF16_ACCURACY_HOLDS: bool | None = True
 
 
 def realtime_precision(
