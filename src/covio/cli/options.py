@@ -858,7 +858,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
     from covio.online import OnlineConfig
     from covio.replay import ReplayConfig
 
-    d = OnlineConfig()  # where a command left c and b unset (apply_realtime_defaults not called)
+    d = OnlineConfig()  # for c, b and the precision where apply_realtime_defaults did not run
     with option_values():
         replay = ReplayConfig(
             max_size=None if args.replay_max_size == 0 else args.replay_max_size,
@@ -878,7 +878,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             replay=replay,
             pose_from=args.pose_from,
             straightforward=args.straightforward,
-            precision=args.precision,
+            precision=d.precision if args.precision is None else args.precision,
             channels_last=not args.no_channels_last,
             compile_loss=args.compile_loss,
             native_loss=not args.no_native_loss,
