@@ -619,13 +619,15 @@ def test_the_learner_takes_the_predictors_pose_features_for_the_same_step(
         assert (b.replay_samples, b.key, b.added) == (a.replay_samples, a.key, a.added)
         assert b.losses == pytest.approx(a.losses, rel=1e-5, abs=1e-8)
         np.testing.assert_allclose(b.pose, a.pose, atol=1e-5)
-        # Adam's steps: the same up to where a gradient near zero meets the rounding.
+        # Adam's steps: the same up to where a gradient near zero meets the rounding (its first
+        # step is the gradient's sign, which rounding can flip there; at 2 % this test failed
+        # once in six runs, not reproduced; a wrong map gives a gap of the order of 100 %).
         after = own.nets.state_dict()
         for name, x in shared.nets.state_dict().items():
             moved = after[name] - before[name]
             if x.is_floating_point() and moved.any():
                 gap = float((x - before[name] - moved).norm())
-                assert gap <= 0.02 * float(moved.norm()), name
+                assert gap <= 0.05 * float(moved.norm()), name
     assert shared.updates == own.updates > 0 and len(shared.buffer) > 1  # replay rows ran
     source = nets.state_dict()
     for name, x in shared.nets.state_dict().items():
@@ -656,6 +658,15 @@ def test_catch_up_hands_the_skipped_triplets_to_the_next_step_and_trains_on_them
         plain = LearnerProcess("unused", channel, LearnerSettings(online=config))
         offered = _offer_all(process, predictor, frames, also=plain)
         assert len(offered) >= 4 and process.skipped == len(offered) - 1
+        # A triplet dropped from the mailbox takes the ones it had passed with it.
+        dropped = LearnerProcess("unused", channel, LearnerSettings(online=config, catch_up=2))
+        before = _offer_all(dropped, predictor, frames[:6])
+        assert len(before) >= 2 and dropped._passed and dropped.drop_pending()
+        assert not dropped._passed and dropped._pending is None
+        after = _offer_all(dropped, predictor, frames[6:])
+        taken = dropped._next_job(_NoPipe())  # type: ignore[arg-type]
+        assert not isinstance(taken, _Stop) and taken.triplet == after[-1].triplet
+        assert {r.triplet for r in taken.recent} <= {j.triplet for j in after[:-1]}
         job = process._next_job(_NoPipe())  # type: ignore[arg-type]
         assert not isinstance(job, _Stop) and not process._passed
         assert plain._next_job(_NoPipe()).recent == ()  # type: ignore[arg-type, union-attr]
@@ -682,6 +693,18 @@ def test_catch_up_hands_the_skipped_triplets_to_the_next_step_and_trains_on_them
     assert a.first_loss == pytest.approx(float(np.mean(alone)), rel=1e-4)
     assert list(own.buffer.keys()) == list(shared.buffer.keys()) == [a.key] and a.added
     assert b.shared_pose_features and not a.shared_pose_features
+    assert b.losses == pytest.approx(a.losses, rel=1e-5, abs=1e-8)
+    np.testing.assert_allclose(b.pose, a.pose, atol=1e-5)
+    # With replay rows after the caught-up ones (the buffer filled by an earlier step, the
+    # same in both learners): the given maps of three rows, the replay row's encoded.
+    own, shared = Learner(_copy(nets), config), Learner(_copy(nets), config)
+    for learner in (own, shared):
+        learner.begin_sequence("s")
+        first = offered[0]
+        learner.adapt_triplet(first.triplet, first.images, first.intrinsics, first.distances_m)
+    a = own.adapt_triplet(*args, recent=unshared)
+    b = shared.adapt_triplet(*args, pose_features=job.pose_features, recent=recent)
+    assert a.replay_samples == b.replay_samples == 1 and b.shared_pose_features
     assert b.losses == pytest.approx(a.losses, rel=1e-5, abs=1e-8)
     np.testing.assert_allclose(b.pose, a.pose, atol=1e-5)
     bad = dataclasses.replace(recent[0], images=recent[0].images[:, ::2])

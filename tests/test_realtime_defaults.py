@@ -81,3 +81,27 @@ def test_the_cli_fills_the_precision_from_the_cpu_for_the_real_time_settings_onl
     assert config_of(*device).precision == "fp32"
     monkeypatch.setattr(covio.provenance, "cpu_description", lambda: {"amx_bf16": False})
     assert config_of("--async", *device).precision == "fp32"
+
+
+def test_the_precision_choice_keeps_fp32_where_bf16_cannot_run_and_says_why(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    import covio.provenance
+    import covio.realtime.defaults
+    from covio.realtime.defaults import realtime_precision
+    from covio.ros2.node import NodeSettings
+
+    monkeypatch.setattr(covio.provenance, "cpu_description", lambda: {"amx_bf16": True})
+    monkeypatch.setattr(covio.realtime.defaults, "BF16_ACCURACY_HOLDS", None)
+    precision, why = realtime_precision("cpu")
+    assert precision == "fp32" and "has not been run" in why
+    monkeypatch.setattr(covio.realtime.defaults, "BF16_ACCURACY_HOLDS", True)
+    # ONNX Runtime runs the predictor in fp32 only.
+    onnx = config_of("--async", "--device", "cpu", "--predictor-backend", "onnxruntime")
+    assert onnx.precision == "fp32"
+    # The node runs on the CPU whatever --device says.
+    args = build_parser().parse_args(["ros2", "node", "--device", "cuda:0"])
+    apply_realtime_defaults(args, asynchronous=True, device_type="cpu")
+    assert args.precision == "bf16" and "AMX-BF16" in args.precision_choice
+    with pytest.raises(ValueError, match="catch_up: an integer >= 0"):
+        NodeSettings(catch_up=-1)

@@ -748,8 +748,8 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=d.current_weight,
         metavar="W",
-        help="the current triplet's share of the batch's loss, the replay samples sharing the "
-        "rest (default: 1/b each, the paper's)",
+        help="the current triplet's share of the batch's loss, the other rows (replay samples, "
+        "caught-up triplets) sharing the rest (default: an equal share each, the paper's)",
     )
     g.add_argument("--seed", type=int, default=d.seed)
     add_lengths_option(g, default_help="100 200 ... 800")
@@ -816,16 +816,21 @@ def add_catch_up_option(parser: argparse.ArgumentParser | Any) -> None:
         default=0,
         metavar="N",
         help="beyond the paper: up to N of the triplets the learner skipped since its last "
-        "step join its next step's batch, not jittered and not offered to the replay buffer "
-        "(default 0: the newest triplet alone, the paper's)",
+        "step join its next step's batch, not jittered and not offered to the replay buffer; "
+        "each row weighs the same, so the current triplet's share falls from 1/b to "
+        "1/(b+N) (default 0: the newest triplet alone, the paper's)",
     )
 
 
-def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> None:
+def apply_realtime_defaults(
+    args: argparse.Namespace, asynchronous: bool, device_type: str | None = None
+) -> None:
     """Fill the learner options that :func:`add_realtime_learner_options` left unset: the
     real-time settings where ``asynchronous`` and not ``--paper-settings``, else the paper's;
     an unset ``--precision`` by :func:`covio.realtime.defaults.realtime_precision` for the
-    real-time settings (fp32 otherwise), with the reason in ``args.precision_choice``."""
+    real-time settings (fp32 otherwise, and with ``--predictor-backend onnxruntime``), with
+    the reason in ``args.precision_choice``; ``device_type``: where the learner runs, when the
+    command does not take it from ``--device`` (the ROS 2 node runs on the CPU)."""
     from covio.online import OnlineConfig
     from covio.realtime.defaults import PAPER_LEARNER, REALTIME_LEARNER
 
@@ -837,11 +842,15 @@ def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> Non
             from covio.accel import resolve_device
             from covio.realtime.defaults import realtime_precision
 
-            try:
-                device_type = resolve_device(args.device).type
-            except ValueError:  # resolve_device_option names the bad --device later
-                device_type = "cpu"
+            if device_type is None:
+                try:
+                    device_type = resolve_device(args.device).type
+                except ValueError:  # resolve_device_option names the bad --device later
+                    device_type = "cpu"
             args.precision, args.precision_choice = realtime_precision(device_type)
+            if args.precision != "fp32" and getattr(args, "predictor_backend", "") == "onnxruntime":
+                args.precision = "fp32"
+                args.precision_choice = "fp32: --predictor-backend onnxruntime runs fp32 only"
     defaults = OnlineConfig()
     for key in ("update_cycles", "batch_size", "frozen_depth_stages"):
         if getattr(args, key) is None:

@@ -201,7 +201,7 @@ def node_settings(args: argparse.Namespace) -> object:
 
     from covio.ros2.node import NodeSettings
 
-    apply_realtime_defaults(args, asynchronous=True)
+    apply_realtime_defaults(args, asynchronous=True, device_type="cpu")  # the node runs on the CPU
     online = learner_config(args)
     if online.baseline is not None:
         raise OptionError(

@@ -96,9 +96,10 @@ class OnlineConfig:
             fades with a half-life of ``ln 2 / source_decay`` steps (``1e-3``: about 690
             steps, 140 kept frames at ``c = 5``).
         current_weight: beyond the paper: the current triplet's share of the batch's loss, the
-            replay samples sharing the rest equally (``0.5`` with ``b = 3``: the current triplet
-            1/2, each replay sample 1/4); ``None`` (default): every sample ``1/b``, the
-            paper's. A batch without replay samples gives the current triplet the whole loss.
+            other rows (replay samples, and the asynchronous learner's caught-up triplets)
+            sharing the rest equally (``0.5`` with ``b = 3``: the current triplet 1/2, each
+            replay sample 1/4); ``None`` (default): every row ``1 / rows``, the paper's. A
+            batch of the current triplet alone gives it the whole loss.
         pose_length: the output pose's length (beyond the paper): ``"posenet"`` (default, the
             paper's: PoseNet's translation as it is) or ``"imu"``: each kept pair's translation
             re-scaled to the gate's IMU distance, PoseNet's rotation and direction kept (only

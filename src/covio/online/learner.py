@@ -283,14 +283,14 @@ class Learner:
                 f"adapt_triplet (frames {tuple(indices)}): recent: the gyro loss needs the "
                 "gyro's rotations of every earlier triplet too"
             )
-        maps = [r.pose_features for r in recent]
-        if given is not None and recent and all(m is not None for m in maps):
-            checked = [
-                self._check_pose_features(r.indices, m)
-                for r, m in zip(recent, maps, strict=True)
-                if m is not None
-            ]
-            given = torch.cat([given, torch.stack(checked)], 0)
+        checked = [
+            None
+            if r.pose_features is None
+            else self._check_pose_features(r.indices, r.pose_features)
+            for r in recent
+        ]
+        if given is not None and recent and all(m is not None for m in checked):
+            given = torch.cat([given, torch.stack([m for m in checked if m is not None])], 0)
         self._history = triplet_from_arrays(
             indices,
             images,

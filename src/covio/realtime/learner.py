@@ -83,7 +83,9 @@ class LearnerSettings:
             differ from the predictor's. Its precision is ``online.precision``.
         catch_up: beyond the paper: up to this many of the triplets skipped since the
             learner's last step join its next step's batch (module docstring; 0: none, the
-            newest triplet alone, as the paper's asynchronous variant).
+            newest triplet alone, as the paper's asynchronous variant). Every row weighs the
+            same (unless ``online.current_weight``), so the current triplet's share of the
+            loss falls from ``1/b`` to ``1/(b + n)`` with ``n`` caught up.
     """
 
     online: OnlineConfig = field(default_factory=OnlineConfig)

@@ -173,6 +173,12 @@ class NodeSettings:
     NOT_PARAMETERS = ("checkpoint", "state_dir", "online", "learner_delay_s")
 
     def __post_init__(self) -> None:
+        if (
+            isinstance(self.catch_up, bool)
+            or not isinstance(self.catch_up, int)
+            or self.catch_up < 0
+        ):
+            raise ValueError(f"catch_up: an integer >= 0, got {self.catch_up!r}")
         if self.speed_type not in ("twist", "odometry"):
             raise ValueError(f"speed_type: twist or odometry, got {self.speed_type!r}")
         if self.gyro_source not in GYRO_SOURCES:
