@@ -620,14 +620,17 @@ def test_the_learner_takes_the_predictors_pose_features_for_the_same_step(
         assert b.losses == pytest.approx(a.losses, rel=1e-5, abs=1e-8)
         np.testing.assert_allclose(b.pose, a.pose, atol=1e-5)
         # Adam's steps: the same up to where a gradient near zero meets the rounding (its first
-        # step is the gradient's sign, which rounding can flip there; at 2 % this test failed
-        # once in six runs, not reproduced; a wrong map gives a gap of the order of 100 %).
+        # step is the gradient's sign, which rounding flips there for about 0.1 % of a tensor's
+        # weights, enough to move a norm-based gap by several per cent in some builds): the
+        # updates' signs agree on at least 99 % of every tensor's moved weights (a wrong map
+        # changes the gradient everywhere).
         after = own.nets.state_dict()
         for name, x in shared.nets.state_dict().items():
             moved = after[name] - before[name]
             if x.is_floating_point() and moved.any():
-                gap = float((x - before[name] - moved).norm())
-                assert gap <= 0.05 * float(moved.norm()), name
+                mask = moved != 0
+                same = torch.sign(x - before[name])[mask] == torch.sign(moved)[mask]
+                assert float(same.float().mean()) >= 0.99, name
     assert shared.updates == own.updates > 0 and len(shared.buffer) > 1  # replay rows ran
     source = nets.state_dict()
     for name, x in shared.nets.state_dict().items():
