@@ -714,7 +714,7 @@ def test_catch_up_hands_the_skipped_triplets_to_the_next_step_and_trains_on_them
     i, j, k = bad.indices
     with pytest.raises(ValueError, match=rf"frames {i}, {j}, {k}\): images"):
         own.adapt_triplet(*args, recent=[bad])
-    with pytest.raises(ValueError, match="catch_up must be >= 0"):
+    with pytest.raises(ValueError, match="catch_up: an integer >= 0"):
         LearnerSettings(catch_up=-1)
 
 

@@ -64,6 +64,10 @@ def test_the_real_time_precision_is_bf16_only_on_amx_cpus_where_the_check_held()
     precision, why = realtime_precision("cpu", amx_bf16=True, accuracy_holds=False)
     assert precision == "fp32" and "failed" in why
     assert realtime_precision("cuda", amx_bf16=True, accuracy_holds=True)[0] == "fp32"
+    precision, why = realtime_precision(
+        "cpu", amx_bf16=True, accuracy_holds=True, predictor_backend="onnxruntime"
+    )
+    assert precision == "fp32" and "ONNX Runtime" in why
 
 
 def test_the_cli_fills_the_precision_from_the_cpu_for_the_real_time_settings_only(

@@ -847,10 +847,9 @@ def apply_realtime_defaults(
                     device_type = resolve_device(args.device).type
                 except ValueError:  # resolve_device_option names the bad --device later
                     device_type = "cpu"
-            args.precision, args.precision_choice = realtime_precision(device_type)
-            if args.precision != "fp32" and getattr(args, "predictor_backend", "") == "onnxruntime":
-                args.precision = "fp32"
-                args.precision_choice = "fp32: --predictor-backend onnxruntime runs fp32 only"
+            args.precision, args.precision_choice = realtime_precision(
+                device_type, predictor_backend=getattr(args, "predictor_backend", "torch")
+            )
     defaults = OnlineConfig()
     for key in ("update_cycles", "batch_size", "frozen_depth_stages"):
         if getattr(args, key) is None:

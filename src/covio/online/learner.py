@@ -262,6 +262,11 @@ class Learner:
                 f"adapt_triplet (frames {tuple(indices)}): rotations: the gyro loss "
                 f"(gyro={self.config.gyro!r}) needs the gyro's rotation of both pairs"
             )
+        if self.config.gyro_loss and any(r.rotations is None for r in recent):
+            raise ValueError(
+                f"adapt_triplet (frames {tuple(indices)}): recent: the gyro loss needs the "
+                "gyro's rotations of every earlier triplet too"
+            )
         given = None
         if pose_features is not None:
             given = self._check_pose_features(indices, pose_features)[None]
@@ -278,11 +283,6 @@ class Learner:
             )
             for r in recent
         ]
-        if self.config.gyro_loss and any(r.rotations is None for r in recent):
-            raise ValueError(
-                f"adapt_triplet (frames {tuple(indices)}): recent: the gyro loss needs the "
-                "gyro's rotations of every earlier triplet too"
-            )
         checked = [
             None
             if r.pose_features is None

@@ -53,16 +53,22 @@ BF16_ACCURACY_HOLDS: bool | None = True
 
 
 def realtime_precision(
-    device_type: str, amx_bf16: bool | None = None, accuracy_holds: bool | None = None
+    device_type: str,
+    amx_bf16: bool | None = None,
+    accuracy_holds: bool | None = None,
+    predictor_backend: str = "torch",
 ) -> tuple[Precision, str]:
     """The asynchronous learner's (and its predictor's) precision where none is given, and why:
     ``"bf16"`` on a CPU with AMX-BF16 matrix units where bfloat16 passed the accuracy check
     (:data:`BF16_ACCURACY_HOLDS`), else ``"fp32"`` (on a CPU without AMX bf16 is emulated and
     several times slower; on CUDA fp32 is the paper's). ``amx_bf16``: whether the CPU has the
     units (default: read from ``/proc/cpuinfo``, :func:`covio.provenance.cpu_description`);
-    ``accuracy_holds``: default :data:`BF16_ACCURACY_HOLDS`."""
+    ``accuracy_holds``: default :data:`BF16_ACCURACY_HOLDS`; ``predictor_backend``: what runs
+    the predictor's encoder (``"onnxruntime"`` runs fp32 only, so fp32 then)."""
     if device_type != "cpu":
         return "fp32", f"fp32 on {device_type} (the paper's)"
+    if predictor_backend == "onnxruntime":
+        return "fp32", "fp32: the ONNX Runtime predictor runs fp32 only"
     if amx_bf16 is None:
         from covio.provenance import cpu_description
 

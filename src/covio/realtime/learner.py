@@ -67,6 +67,13 @@ __all__ = [
 Status = Literal["stopped", "starting", "running", "dead"]
 
 
+def check_catch_up(value: object) -> None:
+    """:attr:`LearnerSettings.catch_up` (also the ROS 2 node's parameter): an ``int >= 0``, a
+    :class:`ValueError` naming it otherwise."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise ValueError(f"catch_up: an integer >= 0, got {value!r}")
+
+
 @dataclass(frozen=True)
 class LearnerSettings:
     """How the learner process runs.
@@ -98,10 +105,7 @@ class LearnerSettings:
     catch_up: int = 0
 
     def __post_init__(self) -> None:
-        if isinstance(self.catch_up, bool) or not isinstance(self.catch_up, int):
-            raise ValueError(f"catch_up must be an integer >= 0, got {self.catch_up!r}")
-        if self.catch_up < 0:
-            raise ValueError(f"catch_up must be >= 0, got {self.catch_up}")
+        check_catch_up(self.catch_up)
         if self.publish_every < 1:
             raise ValueError(f"publish_every must be >= 1, got {self.publish_every}")
         if self.num_threads < 1:

@@ -71,6 +71,7 @@ from covio.data.frame import DataError, Frame
 from covio.data.resize import resize_frame, scale_intrinsics
 from covio.online import OnlineConfig
 from covio.online.config import GyroUse
+from covio.realtime.learner import check_catch_up
 from covio.realtime.predictor import PREDICTOR_BACKENDS
 from covio.ros2.convert import (
     DEFAULT_T_BASE_CAM,
@@ -173,12 +174,7 @@ class NodeSettings:
     NOT_PARAMETERS = ("checkpoint", "state_dir", "online", "learner_delay_s")
 
     def __post_init__(self) -> None:
-        if (
-            isinstance(self.catch_up, bool)
-            or not isinstance(self.catch_up, int)
-            or self.catch_up < 0
-        ):
-            raise ValueError(f"catch_up: an integer >= 0, got {self.catch_up!r}")
+        check_catch_up(self.catch_up)  # a parameter: refused here, before the node starts
         if self.speed_type not in ("twist", "odometry"):
             raise ValueError(f"speed_type: twist or odometry, got {self.speed_type!r}")
         if self.gyro_source not in GYRO_SOURCES:
