@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import pytest
+import torch
 
 from covio.cli import build_parser
 from covio.cli.options import apply_realtime_defaults, learner_config
+from covio.cli.ros2 import node_settings
+from covio.errors import OptionError
 from covio.online import OnlineConfig
 from covio.realtime.defaults import PAPER_LEARNER, REALTIME_LEARNER, realtime_online_config
 
@@ -103,9 +106,20 @@ def test_the_precision_choice_keeps_fp32_where_bf16_cannot_run_and_says_why(
     # ONNX Runtime runs the predictor in fp32 only.
     onnx = config_of("--async", "--device", "cpu", "--predictor-backend", "onnxruntime")
     assert onnx.precision == "fp32"
-    # The node runs on the CPU whatever --device says.
-    args = build_parser().parse_args(["ros2", "node", "--device", "cuda:0"])
-    apply_realtime_defaults(args, asynchronous=True, device_type="cpu")
+    # The node picks for the device its learner runs on, and runs the networks there.
+    args = build_parser().parse_args(["ros2", "node", "--device", "cpu"])
+    settings = node_settings(args)
     assert args.precision == "bf16" and "AMX-BF16" in args.precision_choice
+    assert (settings.device, settings.predictor_device) == ("cpu", "cpu")
+    assert settings.online.precision == "bf16"
+    if not torch.cuda.is_available():
+        args = build_parser().parse_args(["ros2", "node", "--device", "cuda:0"])
+        with pytest.raises(OptionError, match=r"--device/--precision: .*CUDA is not available"):
+            node_settings(args)
+        args = build_parser().parse_args(["ros2", "node", "--predictor-device", "cuda"])
+        with pytest.raises(OptionError, match="--predictor-device/--precision"):
+            node_settings(args)
+    with pytest.raises(ValueError, match="predictor_device: device: expected auto, cpu"):
+        NodeSettings(predictor_device="tpu")
     with pytest.raises(ValueError, match="catch_up: an integer >= 0"):
         NodeSettings(catch_up=-1)

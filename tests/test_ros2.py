@@ -389,8 +389,10 @@ def _session(tmp: Path, name: str, domain: int, node_args: list[str], frames: in
     listener received and the node's log."""
     node_log, out = tmp / f"{name}-node.log", tmp / f"{name}-listener.json"
     # fp32 pinned: the poses are compared with fp32 references (on a CPU with AMX-BF16 the
-    # real-time default would be bf16, covio.realtime.defaults.realtime_precision).
+    # real-time default would be bf16, covio.realtime.defaults.realtime_precision); the CPU
+    # pinned: --device auto would take CUDA where there is one.
     argv = ["node", "--domain-id", str(domain), "--status-hz", "4", "--precision", "fp32"]
+    argv += ["--device", "cpu"]
     node = _covio([*argv, *node_args], node_log)
     listener = subprocess.Popen(
         [sys.executable, "-c", LISTENER, str(domain), "240", str(frames), str(out)],
@@ -491,6 +493,7 @@ def test_node_without_learner_publishes_the_only_source_poses_per_image(
     assert status["images_in"] == FRAMES and status["dropped"] == {}, status
     assert status["learner_status"] == "disabled"
     assert status["predictor_backend"] == ("onnxruntime" if backend else "torch")
+    assert (status["device"], status["predictor_device"]) == ("cpu", "cpu")
     for row, frame, T in zip(odometry, frames, expected, strict=True):
         assert (row[0], row[1]) == stamp_ns(frame.timestamp_s)
         assert row[2:4] == ["odom", "base_link"]

@@ -822,9 +822,7 @@ def add_catch_up_option(parser: argparse.ArgumentParser | Any) -> None:
     )
 
 
-def apply_realtime_defaults(
-    args: argparse.Namespace, asynchronous: bool, device_type: str | None = None
-) -> None:
+def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> None:
     """Fill the learner options that :func:`add_realtime_learner_options` left unset: the
     real-time settings where ``asynchronous`` and not ``--paper-settings``, else the paper's;
     an unset ``--precision`` by :func:`covio.realtime.defaults.realtime_precision` for the
@@ -842,11 +840,10 @@ def apply_realtime_defaults(
             from covio.accel import resolve_device
             from covio.realtime.defaults import realtime_precision
 
-            if device_type is None:
-                try:
-                    device_type = resolve_device(args.device).type
-                except ValueError:  # resolve_device_option names the bad --device later
-                    device_type = "cpu"
+            try:
+                device_type = resolve_device(args.device).type
+            except ValueError:  # resolve_device_option names the bad --device later
+                device_type = "cpu"
             args.precision, args.precision_choice = realtime_precision(
                 device_type, predictor_backend=getattr(args, "predictor_backend", "torch")
             )

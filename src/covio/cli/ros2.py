@@ -17,6 +17,7 @@ from covio.cli.options import (
     add_source_options,
     apply_realtime_defaults,
     learner_config,
+    resolve_device_option,
     source_options,
 )
 from covio.errors import OptionError
@@ -138,6 +139,9 @@ def _register_node(commands: argparse._SubParsersAction) -> None:
     g.add_argument("--publish-every", type=int, default=d.publish_every, help="K of the learner")
     g.add_argument("--learner-threads", type=int, default=d.learner_threads)
     add_predictor_backend_option(g)
+    g.add_argument(
+        "--predictor-device", default=None, help="where the predictor runs (default: --device)"
+    )
     add_learner_pose_features_option(g)
     add_catch_up_option(g)
     g.add_argument("--learner-delay-s", type=float, default=0.0, help=argparse.SUPPRESS)
@@ -201,7 +205,11 @@ def node_settings(args: argparse.Namespace) -> object:
 
     from covio.ros2.node import NodeSettings
 
-    apply_realtime_defaults(args, asynchronous=True, device_type="cpu")  # the node runs on the CPU
+    apply_realtime_defaults(args, asynchronous=True)  # the precision for --device
+    device = resolve_device_option(args)
+    if args.predictor_device is None:
+        args.predictor_device = device
+    predictor_device = resolve_device_option(args, "predictor_device")
     online = learner_config(args)
     if online.baseline is not None:
         raise OptionError(
@@ -228,6 +236,8 @@ def node_settings(args: argparse.Namespace) -> object:
             max_wait_s=args.max_wait_s,
             publish_every=args.publish_every,
             learner_threads=args.learner_threads,
+            device=device,
+            predictor_device=predictor_device,
             predictor_backend=args.predictor_backend,
             share_pose_features=args.learner_pose_features == "predictor",
             catch_up=args.catch_up,

@@ -67,6 +67,7 @@ from typing import Any, cast
 
 import numpy as np
 
+from covio.accel import resolve_device
 from covio.data.frame import DataError, Frame
 from covio.data.resize import resize_frame, scale_intrinsics
 from covio.online import OnlineConfig
@@ -125,6 +126,9 @@ class NodeSettings:
         max_wait_s: how long an image waits for a speed sample at or after its stamp (s).
         publish_every: the learner publishes its decoders every this many adapted steps.
         learner_threads: torch threads of the learner process.
+        device: where the learner's networks run (``cpu``, ``cuda``, ``cuda:N``;
+            :func:`covio.accel.resolve_device`, ``auto`` included).
+        predictor_device: where the predictor's PoseNet runs (the same names).
         predictor_backend: what runs the predictor's PoseNet encoder (``auto``, ``torch``,
             ``onnxruntime``; :class:`covio.realtime.Predictor`); the status names the one running.
         share_pose_features: the learner takes the predictor's PoseNet-encoder maps of each
@@ -157,6 +161,8 @@ class NodeSettings:
     max_wait_s: float = 0.5
     publish_every: int = 1
     learner_threads: int = 1
+    device: str = "cpu"
+    predictor_device: str = "cpu"
     predictor_backend: str = "torch"
     share_pose_features: bool = True
     catch_up: int = 0
@@ -194,6 +200,11 @@ class NodeSettings:
                 f"predictor_backend: one of {PREDICTOR_BACKENDS}, got {self.predictor_backend!r}"
             )
         imu_rotation_matrix(self.imu_to_base)  # checks it
+        for name in ("device", "predictor_device"):
+            try:
+                resolve_device(getattr(self, name))
+            except ValueError as exc:
+                raise ValueError(f"{name}: {exc}") from None
         for name in ("depth_hz", "status_hz", "tolerance_s", "max_wait_s"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -333,11 +344,13 @@ class CovioNode:
                 online=online,
                 publish_every=settings.publish_every,
                 num_threads=settings.learner_threads,
+                device=settings.device,
                 sequence_name=f"ros2-{self.deployment}",
                 extra_delay_s=settings.learner_delay_s,
                 catch_up=int(settings.catch_up),
             ),
             adapt=online.adapt,
+            predictor_device=settings.predictor_device,
             predictor_backend=settings.predictor_backend,  # type: ignore[arg-type]
             share_pose_features=bool(settings.share_pose_features),
         )
@@ -505,6 +518,8 @@ class CovioNode:
             "learner_status": odometry.learner_status,
             "predictor_backend": None if odometry.predictor is None else odometry.predictor.backend,
             "precision": odometry.config.learner.online.precision,
+            "device": odometry.config.learner.device,
+            "predictor_device": odometry.config.predictor_device,
             "learner_triplets": odometry.learner_triplets,
             "learner_took": len(reports),
             "learner_skipped": odometry.skipped_steps,
