@@ -103,6 +103,7 @@ class LearnerSettings:
     start_timeout_s: float = 120.0
     device: str = "cpu"
     catch_up: int = 0
+    cpus: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         check_catch_up(self.catch_up)
@@ -228,6 +229,8 @@ def _learner_main(
     from covio.accel import tune_allocator
 
     tune_allocator()
+    if settings.cpus:
+        os.sched_setaffinity(0, settings.cpus)
     torch.set_num_threads(settings.num_threads)
     channel: WeightChannel | None = None
     try:
