@@ -405,6 +405,55 @@ def test_learner_skips_publishes_every_k_survives_crash_and_leaves_no_process(
     assert not Path(f"/dev/shm/{shm_name}").exists()
 
 
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs to split")
+def test_split_cpus_pins_the_learner_and_the_predictors_thread_apart_and_gives_them_back(
+    nets: Networks, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import threading
+
+    own = sorted(os.sched_getaffinity(0))
+    settings = LearnerSettings(online=OnlineConfig(update_cycles=1, batch_size=1))
+    config = RealtimeConfig(learner=settings, split_cpus=True)
+    frames = _frames(6)
+    seen: dict[str, set[int]] = {}
+
+    def predict_here() -> None:  # a thread of its own, as the node's predictor
+        odometry.push_frame(frames[0])
+        seen["during"] = os.sched_getaffinity(0)
+        seen["native_id"] = {threading.get_native_id()}
+
+    odometry = RealtimeOdometry(nets, config).start()
+    try:
+        assert odometry.learner is not None and odometry.learner.pid is not None
+        assert os.sched_getaffinity(odometry.learner.pid) == {own[-1]}
+        assert odometry.cpu_split == {
+            "split": True,
+            "predictor_cpus": own[:-1],
+            "learner_cpus": own[-1:],
+        }
+        before = os.sched_getaffinity(0)
+        odometry.push_frame(frames[1])
+        assert os.sched_getaffinity(0) == set(own[:-1])  # this thread, pinned by predict
+        worker = threading.Thread(target=predict_here)
+        worker.start()
+        worker.join()
+        assert seen["during"] == set(own[:-1])
+    finally:
+        odometry.stop()
+    assert os.sched_getaffinity(0) == before  # given back by stop()
+    # Given learner CPUs win; a learner of as many threads as CPUs: nothing is pinned.
+    pinned = RealtimeConfig(learner=dataclasses.replace(settings, cpus=(own[0],)), split_cpus=True)
+    assert RealtimeOdometry(nets, pinned)._split_cpus()[0].cpus == (own[0],)
+    wide = dataclasses.replace(settings, num_threads=len(own))
+    odometry = RealtimeOdometry(nets, RealtimeConfig(learner=wide, split_cpus=True))
+    assert odometry._split_cpus() == (wide, ())
+    assert odometry.cpu_split["split"] is False and f"{len(own)} CPU(s)" in str(
+        odometry.cpu_split["why"]
+    )
+    with pytest.raises(ValueError, match="cpus: CPU numbers >= 0"):
+        LearnerSettings(cpus=(-1,))
+
+
 @pytest.mark.slow
 def test_learner_that_cannot_start_is_reported_and_leaves_no_process(tmp_path: Path) -> None:
     bad = tmp_path / "not-networks.pt"
@@ -433,8 +482,10 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
     argv += ["--precision", "fp32"]  # not the CPU-chosen default: fp32 references
     argv += ["--out", str(tmp_path / "run"), "--update-cycles", "1", "--batch-size", "2"]
     argv += ["--lengths-m", "5", "10", "--learner-delay-s", "0.5", "synth:sunny_city:frames=24"]
-    argv += ["--predictor-backend", "auto"]
+    argv += ["--predictor-backend", "auto", "--split-cpus", "on"]
+    before = os.sched_getaffinity(0)
     assert main(argv) == 0
+    assert os.sched_getaffinity(0) == before  # the predictor's thread got its CPUs back
     (folder,) = [p for p in (tmp_path / "run").iterdir() if p.is_dir()]
     for name in (
         "trajectory_kitti.txt",
@@ -468,6 +519,13 @@ def test_covio_run_async_writes_the_adapt_layout_plus_latency(
     ort = unavailable_reason() is None
     assert metrics["predictor_backend"] == ("onnxruntime" if ort else "torch")
     assert json.loads((tmp_path / "run" / "run.json").read_text())["predictor_backend"] == "auto"
+    own = sorted(before)
+    expected_split = (
+        {"split": True, "predictor_cpus": own[:-1], "learner_cpus": own[-1:]}
+        if len(own) > 1
+        else {"split": False, "why": "1 CPU(s) for a learner of 1 thread(s) and the predictor"}
+    )
+    assert metrics["cpu_split"] == expected_split
     assert not mp.active_children()
 
 

@@ -123,3 +123,26 @@ def test_the_precision_choice_keeps_fp32_where_bf16_cannot_run_and_says_why(
         NodeSettings(predictor_device="tpu")
     with pytest.raises(ValueError, match="catch_up: an integer >= 0"):
         NodeSettings(catch_up=-1)
+
+
+def test_split_cpus_option_fills_from_the_default_and_needs_the_async_learner(
+    monkeypatch: pytest.MonkeyPatch, tmp_path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import covio.realtime.defaults
+    from covio.cli import main
+
+    run = ["run", "synth:sunny_city", "--checkpoint", "shipped", "--out", str(tmp_path / "r")]
+    for default in (False, True):
+        monkeypatch.setattr(covio.realtime.defaults, "SPLIT_CPUS", default)
+        args = build_parser().parse_args(["ros2", "node", "--device", "cpu"])
+        assert node_settings(args).split_cpus is default
+        args = build_parser().parse_args([*run, "--async"])
+        apply_realtime_defaults(args, True)
+        assert args.split_cpus == ("on" if default else "off")
+        args = build_parser().parse_args(run)
+        apply_realtime_defaults(args, False)
+        assert args.split_cpus == "off"  # the synchronous learner has nothing to split
+    args = build_parser().parse_args(["ros2", "node", "--split-cpus", "off", "--device", "cpu"])
+    assert node_settings(args).split_cpus is False
+    assert main([*run, "--split-cpus", "on"]) == 2
+    assert "--split-cpus places the asynchronous predictor and learner" in capsys.readouterr().err

@@ -822,13 +822,26 @@ def add_catch_up_option(parser: argparse.ArgumentParser | Any) -> None:
     )
 
 
+def add_split_cpus_option(parser: argparse.ArgumentParser | Any) -> None:
+    """``--split-cpus on|off`` for the commands with an asynchronous learner."""
+    parser.add_argument(
+        "--split-cpus",
+        choices=["on", "off"],
+        default=None,
+        help="beyond the paper: on: the learner process on the last --learner-threads CPUs, "
+        "the predictor's thread on the others, so that they never share a core (nothing is "
+        "pinned with too few CPUs); off: the operating system places both (default: "
+        "covio.realtime.defaults.SPLIT_CPUS, chosen by benchmarks/realtime_affinity.py)",
+    )
+
+
 def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> None:
     """Fill the learner options that :func:`add_realtime_learner_options` left unset: the
     real-time settings where ``asynchronous`` and not ``--paper-settings``, else the paper's;
     an unset ``--precision`` by :func:`covio.realtime.defaults.realtime_precision` for the
     real-time settings (fp32 otherwise, and with ``--predictor-backend onnxruntime``), with
-    the reason in ``args.precision_choice``; ``device_type``: where the learner runs, when the
-    command does not take it from ``--device`` (the ROS 2 node runs on the CPU)."""
+    the reason in ``args.precision_choice``, for the learner's ``--device``; an unset
+    ``--split-cpus`` by :data:`covio.realtime.defaults.SPLIT_CPUS`."""
     from covio.online import OnlineConfig
     from covio.realtime.defaults import PAPER_LEARNER, REALTIME_LEARNER
 
@@ -847,6 +860,10 @@ def apply_realtime_defaults(args: argparse.Namespace, asynchronous: bool) -> Non
             args.precision, args.precision_choice = realtime_precision(
                 device_type, predictor_backend=getattr(args, "predictor_backend", "torch")
             )
+    if getattr(args, "split_cpus", "off") is None:
+        from covio.realtime.defaults import SPLIT_CPUS
+
+        args.split_cpus = "on" if SPLIT_CPUS and asynchronous else "off"
     defaults = OnlineConfig()
     for key in ("update_cycles", "batch_size", "frozen_depth_stages"):
         if getattr(args, key) is None:

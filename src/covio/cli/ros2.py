@@ -15,6 +15,7 @@ from covio.cli.options import (
     add_realtime_learner_options,
     add_source_format_option,
     add_source_options,
+    add_split_cpus_option,
     apply_realtime_defaults,
     learner_config,
     resolve_device_option,
@@ -144,6 +145,7 @@ def _register_node(commands: argparse._SubParsersAction) -> None:
     )
     add_learner_pose_features_option(g)
     add_catch_up_option(g)
+    add_split_cpus_option(g)
     g.add_argument("--learner-delay-s", type=float, default=0.0, help=argparse.SUPPRESS)
     _add_dds_options(p)
     p.set_defaults(func=run_node)
@@ -241,6 +243,7 @@ def node_settings(args: argparse.Namespace) -> object:
             predictor_backend=args.predictor_backend,
             share_pose_features=args.learner_pose_features == "predictor",
             catch_up=args.catch_up,
+            split_cpus=args.split_cpus == "on",
             depth_hz=args.depth_hz,
             status_hz=args.status_hz,
             camera_to_base=tuple(args.camera_to_base),

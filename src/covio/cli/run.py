@@ -15,6 +15,7 @@ from covio.cli.options import (
     add_predictor_backend_option,
     add_realtime_learner_options,
     add_run_options,
+    add_split_cpus_option,
     add_trust_state_option,
     add_viewer_options,
     apply_realtime_defaults,
@@ -70,6 +71,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_predictor_backend_option(p)
     add_learner_pose_features_option(p)
     add_catch_up_option(p)
+    add_split_cpus_option(p)
     p.add_argument(
         "--predictor-device",
         default=None,
@@ -110,6 +112,10 @@ def run(args: argparse.Namespace) -> int:
     if args.catch_up and not args.asynchronous:
         raise OptionError(
             "--catch-up trains on the asynchronous learner's skipped triplets: it needs --async"
+        )
+    if args.split_cpus == "on" and not args.asynchronous:
+        raise OptionError(
+            "--split-cpus places the asynchronous predictor and learner: it needs --async"
         )
     with live_view(args) as view:
         if not args.asynchronous:
@@ -164,6 +170,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         "learner_pose_features": args.learner_pose_features,
         "precision_choice": getattr(args, "precision_choice", "given on the command line"),
         "catch_up": args.catch_up,
+        "split_cpus": args.split_cpus,
         "online": online.to_dict(),
         "lengths_m": list(lengths_m(args)),
         "skip_bad_frames": args.skip_bad_frames,
@@ -182,6 +189,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
         predictor_backend=args.predictor_backend,
         share_pose_features=args.learner_pose_features == "predictor",
         catch_up=args.catch_up,
+        split_cpus=args.split_cpus == "on",
         drain_s=args.drain_s,
         learner_delay_s=args.learner_delay_s,
         lengths_m=lengths_m(args),

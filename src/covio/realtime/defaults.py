@@ -22,6 +22,7 @@ __all__ = [
     "BF16_ACCURACY_HOLDS",
     "PAPER_LEARNER",
     "REALTIME_LEARNER",
+    "SPLIT_CPUS",
     "realtime_online_config",
     "realtime_precision",
 ]
@@ -37,6 +38,12 @@ PAPER_LEARNER: dict[str, Any] = {"update_cycles": 5, "batch_size": 3, "frozen_de
 # with the whole decoder learning at 34–45 % adapted, 45.8 % for the paper's c = 5, b = 3 at
 # 3–6 %, 61.5 % for only-source). b = 1: no replay samples in the batch.
 REALTIME_LEARNER: dict[str, Any] = {"update_cycles": 1, "batch_size": 1, "frozen_depth_stages": 4}
+
+
+# Whether the predictor and the learner get CPUs of their own by default
+# (:attr:`covio.realtime.RealtimeConfig.split_cpus`, ``--split-cpus``): set by the rule of
+# benchmarks/realtime_affinity.py; False until it has run.
+SPLIT_CPUS: bool = False
 
 
 def realtime_online_config(config: OnlineConfig, *, paper: bool = False) -> OnlineConfig:

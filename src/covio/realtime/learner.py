@@ -93,6 +93,8 @@ class LearnerSettings:
             newest triplet alone, as the paper's asynchronous variant). Every row weighs the
             same (unless ``online.current_weight``), so the current triplet's share of the
             loss falls from ``1/b`` to ``1/(b + n)`` with ``n`` caught up.
+        cpus: the CPUs the learner process may run on (``()``: its parent's);
+            :attr:`covio.realtime.RealtimeConfig.split_cpus` sets them.
     """
 
     online: OnlineConfig = field(default_factory=OnlineConfig)
@@ -111,6 +113,8 @@ class LearnerSettings:
             raise ValueError(f"publish_every must be >= 1, got {self.publish_every}")
         if self.num_threads < 1:
             raise ValueError(f"num_threads must be >= 1, got {self.num_threads}")
+        if any(not isinstance(c, int) or c < 0 for c in self.cpus):
+            raise ValueError(f"cpus: CPU numbers >= 0, got {self.cpus!r}")
 
 
 @dataclass(frozen=True)

@@ -21,6 +21,8 @@ beside the learner (``benchmarks/predictor_backend.py``), so PyTorch is the defa
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 import warnings
 from dataclasses import dataclass
@@ -101,6 +103,8 @@ class Predictor:
             export fails) or ``"auto"`` (ONNX Runtime where it can run, with one warning where
             its export fails, else PyTorch). :attr:`backend` says which one runs.
         threads: ONNX Runtime's threads (``None``: ``torch.get_num_threads()``).
+        cpus: pin every thread that calls :meth:`predict` to these CPUs (``()``: leave them;
+            :meth:`release_cpus` gives each its earlier CPUs back).
 
     Attributes:
         backend: ``"torch"`` or ``"onnxruntime"``, the one running.
@@ -126,6 +130,7 @@ class Predictor:
         imu_length: bool = False,
         backend: PredictorBackend = "torch",
         threads: int | None = None,
+        cpus: tuple[int, ...] = (),
     ) -> None:
         if backend not in PREDICTOR_BACKENDS:
             raise ValueError(f"backend: one of {PREDICTOR_BACKENDS}, got {backend!r}")
@@ -146,6 +151,8 @@ class Predictor:
         self.channel = channel
         self.prefix = prefix
         self.min_distance_m = float(min_distance_m)
+        self.cpus = tuple(cpus)
+        self._pinned: dict[int, set[int]] = {}  # native thread id → its CPUs before pinning
         self.weights_version = 0
         self.swaps = 0
         self._targets: list[tuple[Tensor, int, int]] = []
@@ -234,9 +241,27 @@ class Predictor:
         T = pose_vector_to_matrix(axis_angle[:, 0].double(), translation[:, 0].double())[0]
         return T.cpu().numpy(), features[0]
 
+    def _pin_this_thread(self) -> None:
+        thread = threading.get_native_id()
+        if thread not in self._pinned:
+            self._pinned[thread] = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, self.cpus)  # 0: the calling thread
+
+    def release_cpus(self) -> None:
+        """Give every thread that :meth:`predict` pinned its earlier CPUs back (a thread that
+        has ended is skipped)."""
+        for thread, cpus in self._pinned.items():
+            try:
+                os.sched_setaffinity(thread, cpus)
+            except (ProcessLookupError, OSError):
+                pass
+        self._pinned.clear()
+
     def predict(self, frame: Frame) -> PoseEstimate:
         """The pose of ``frame`` relative to the previous one (frames in temporal order)."""
         start = time.perf_counter()
+        if self.cpus:
+            self._pin_this_thread()
         self.refresh_weights()
         index = self.frames
         self.frames += 1

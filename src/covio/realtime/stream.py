@@ -14,7 +14,9 @@ runs in its own process. ``get`` returns the estimates in push order.
 from __future__ import annotations
 
 import collections
+import dataclasses
 import logging
+import os
 import shutil
 import tempfile
 import threading
@@ -69,6 +71,12 @@ class RealtimeConfig:
             are frozen: the same step up to float rounding, about a fifth cheaper at ``b = 1``);
             ``False``: the learner encodes every pair itself, as before. Pairs are shared only
             where the predictor's gate kept the same frames as the learner's.
+        split_cpus: beyond the paper: give the learner process the last
+            ``learner.num_threads`` CPUs of this process's set and pin the predictor's thread
+            (the one calling :meth:`RealtimeOdometry.push_frame`) to the others, so that the
+            two never share a core (:attr:`RealtimeOdometry.cpu_split` says what was done;
+            fewer CPUs than ``learner.num_threads + 1``: nothing is pinned). Given
+            ``learner.cpus`` win for the learner.
     """
 
     learner: LearnerSettings = field(default_factory=LearnerSettings)
@@ -80,6 +88,7 @@ class RealtimeConfig:
     predictor_precision: Precision | None = None
     predictor_backend: PredictorBackend = "torch"
     share_pose_features: bool = True
+    split_cpus: bool = False
 
     def __post_init__(self) -> None:
         if self.predictor_backend not in PREDICTOR_BACKENDS:
@@ -127,6 +136,7 @@ class RealtimeOdometry:
         self.channel: WeightChannel | None = None
         self.predictor: Predictor | None = None
         self.learner: LearnerProcess | None = None
+        self.cpu_split: dict[str, object] = {"split": False, "why": "split_cpus off"}
         self._estimates: collections.deque[PoseEstimate] = collections.deque(
             maxlen=config.max_pending_estimates
         )
@@ -150,6 +160,7 @@ class RealtimeOdometry:
         if min_distance is None:
             min_distance = self.config.learner.online.min_distance_m
         online = self.config.learner.online
+        learner_settings, predictor_cpus = self._split_cpus()
         self.predictor = Predictor(
             self.networks,
             self.channel,
@@ -160,19 +171,45 @@ class RealtimeOdometry:
             gyro_rotation=online.gyro_rotation,
             imu_length=online.pose_length == "imu",
             backend=self.config.predictor_backend,
+            cpus=predictor_cpus,
         )
         if self.config.adapt:
             source = self._source
             if source is None:
                 self._tmpdir = Path(tempfile.mkdtemp(prefix="covio-realtime-"))
                 source = save_checkpoint(self.networks, self._tmpdir / "networks")
-            self.learner = LearnerProcess(source, self.channel, self.config.learner)
+            self.learner = LearnerProcess(source, self.channel, learner_settings)
             try:
                 self.learner.start(state_path)
             except BaseException:
                 self.stop()
                 raise
         return self
+
+    def _split_cpus(self) -> tuple[LearnerSettings, tuple[int, ...]]:
+        """The learner's settings and the predictor's CPUs under ``config.split_cpus``."""
+        settings = self.config.learner
+        if not self.config.split_cpus:
+            return settings, ()
+        if not self.config.adapt:
+            self.cpu_split = {"split": False, "why": "no learner"}
+            return settings, ()
+        own = sorted(os.sched_getaffinity(0))
+        learner_cpus = tuple(settings.cpus) or tuple(own[-settings.num_threads :])
+        predictor_cpus = tuple(c for c in own if c not in learner_cpus)
+        if len(own) <= settings.num_threads or not predictor_cpus:
+            self.cpu_split = {
+                "split": False,
+                "why": f"{len(own)} CPU(s) for a learner of {settings.num_threads} thread(s) "
+                "and the predictor",
+            }
+            return settings, ()
+        self.cpu_split = {
+            "split": True,
+            "predictor_cpus": list(predictor_cpus),
+            "learner_cpus": list(learner_cpus),
+        }
+        return dataclasses.replace(settings, cpus=learner_cpus), predictor_cpus
 
     def stop(self, timeout_s: float = 10.0, save_to: str | Path | None = None) -> None:
         """Stop the learner (its state and buffer into ``save_to`` when given), release the
@@ -181,6 +218,7 @@ class RealtimeOdometry:
             self.learner.stop(timeout_s, save_to=save_to)
         if self.predictor is not None:
             self.predictor.channel = None  # keep the last weights, drop the block
+            self.predictor.release_cpus()
         if self.channel is not None:
             # The networks keep the last published decoders (e.g. to save them).
             _, published = self.channel.read_state()

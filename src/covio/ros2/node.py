@@ -135,6 +135,8 @@ class NodeSettings:
             kept pair (:attr:`covio.realtime.RealtimeConfig.share_pose_features`).
         catch_up: up to this many skipped triplets join the learner's next step
             (:attr:`covio.realtime.LearnerSettings.catch_up`; 0: none).
+        split_cpus: the learner process and the predictor's thread on CPUs of their own
+            (:attr:`covio.realtime.RealtimeConfig.split_cpus`; the status says what was pinned).
         depth_hz: the depth topic's maximum rate (0: no depth).
         status_hz: the status topic's rate.
         camera_to_base: ``T_base_cam`` as ``x y z qx qy qz qw``.
@@ -166,6 +168,7 @@ class NodeSettings:
     predictor_backend: str = "torch"
     share_pose_features: bool = True
     catch_up: int = 0
+    split_cpus: bool = False
     depth_hz: float = 1.0
     status_hz: float = 1.0
     camera_to_base: tuple[float, ...] = field(default_factory=_default_extrinsic)
@@ -353,6 +356,7 @@ class CovioNode:
             predictor_device=settings.predictor_device,
             predictor_backend=settings.predictor_backend,  # type: ignore[arg-type]
             share_pose_features=bool(settings.share_pose_features),
+            split_cpus=bool(settings.split_cpus),
         )
         self.odometry = RealtimeOdometry(networks, config)
         if state is not None and online.adapt:
@@ -519,6 +523,7 @@ class CovioNode:
             "predictor_backend": None if odometry.predictor is None else odometry.predictor.backend,
             "precision": odometry.config.learner.online.precision,
             "device": odometry.config.learner.device,
+            "cpu_split": odometry.cpu_split,
             "predictor_device": odometry.config.predictor_device,
             "learner_triplets": odometry.learner_triplets,
             "learner_took": len(reports),

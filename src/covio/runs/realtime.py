@@ -141,6 +141,9 @@ class RealtimeRun:
             (:attr:`covio.realtime.RealtimeConfig.share_pose_features`).
         catch_up: up to this many skipped triplets join the learner's next step
             (:attr:`covio.realtime.LearnerSettings.catch_up`).
+        split_cpus: the predictor and the learner on CPUs of their own
+            (:attr:`covio.realtime.RealtimeConfig.split_cpus`; each sequence's metrics say
+            what was pinned, ``cpu_split``).
         drain_s: after the last frame, wait up to this long for the learner's step.
         learner_delay_s: extra sleep per learner step (to slow it down in tests).
         lengths_m: KITTI segment lengths of the metrics.
@@ -162,6 +165,7 @@ class RealtimeRun:
     predictor_backend: PredictorBackend = "torch"
     share_pose_features: bool = True
     catch_up: int = 0
+    split_cpus: bool = False
     drain_s: float = 0.0
     learner_delay_s: float = 0.0
     lengths_m: tuple[float, ...] = DEFAULT_LENGTHS_M
@@ -207,6 +211,7 @@ class RealtimeRun:
                 predictor_device=self.predictor_device,
                 predictor_backend=self.predictor_backend,
                 share_pose_features=self.share_pose_features,
+                split_cpus=self.split_cpus,
             )
             observer = self.observer
             if observer is None:
@@ -237,6 +242,7 @@ class RealtimeRun:
             extra: dict[str, Any] = {
                 "mode": "async",
                 "predictor_backend": predictor_backend,
+                "cpu_split": odometry.cpu_split,
                 "load_s": load_s,
                 **result.metrics(),
                 "frames": len(record),
