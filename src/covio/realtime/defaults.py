@@ -41,9 +41,14 @@ REALTIME_LEARNER: dict[str, Any] = {"update_cycles": 1, "batch_size": 1, "frozen
 
 
 # Whether the predictor and the learner get CPUs of their own by default
-# (:attr:`covio.realtime.RealtimeConfig.split_cpus`, ``--split-cpus``): set by the rule of
-# benchmarks/realtime_affinity.py; False until it has run.
-SPLIT_CPUS: bool = False
+# (:attr:`covio.realtime.RealtimeConfig.split_cpus`, ``--split-cpus``), by the rule of
+# benchmarks/realtime_affinity.py: benchmarks/results/realtime_affinity.json (2026-12-24,
+# commit 8b0709b, AMD EPYC Zen 2, 2 cores; 3 × 140 timed frames per case, interleaved): with
+# the PyTorch predictor the pooled p95 beside the learner fell 67.6 → 63.8 ms (0.94×) and the
+# adapted fraction did not fall (0.69 → 0.70), so the split is on. The gain is smaller than the
+# spread between runs (per-run p95 54–75 ms without, 50–78 with), and with the ONNX Runtime
+# predictor the p95 rose 46.0 → 53.3 ms in the same run (not judged by the rule).
+SPLIT_CPUS: bool = True
 
 
 def realtime_online_config(config: OnlineConfig, *, paper: bool = False) -> OnlineConfig:
