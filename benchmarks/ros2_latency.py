@@ -42,7 +42,7 @@ import numpy as np
 
 from covio.io import atomic_write_text
 from covio.provenance import provenance
-from covio.realtime.defaults import REALTIME_LEARNER
+from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
 
 RESULTS = Path(__file__).parent / "results" / "ros2_latency.json"
 
@@ -112,6 +112,7 @@ def main() -> int:
             + ", 1 thread, publish every step)",
             "dds": "loopback UDP + shared memory (covio.ros2.dds)",
             "node_threads": "OMP_NUM_THREADS=1",
+            "split_cpus": SPLIT_CPUS,
             "sessions_per_backend": args.repeats,
             "order": "interleaved: " + ", ".join(args.backends) + " per repeat",
         },

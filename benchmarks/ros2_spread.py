@@ -47,7 +47,7 @@ from covio.evaluation.kitti import kitti_errors
 from covio.evaluation.trajectory import Trajectory
 from covio.io import atomic_write_text
 from covio.provenance import provenance
-from covio.realtime.defaults import REALTIME_LEARNER
+from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
 
 RESULTS = Path(__file__).parent / "results" / "ros2_spread.json"
 LENGTHS_M = (10.0, 20.0, 30.0, 40.0)
@@ -71,7 +71,8 @@ def _async_run(networks: Any, frames: list, rate_hz: float) -> dict[str, Any]:
     settings = LearnerSettings(
         online=OnlineConfig(**REALTIME_LEARNER), num_threads=1, sequence_name="spread"
     )
-    config = RealtimeConfig(learner=settings, predictor_backend="auto")
+    # The node's defaults: the predictor and the learner on CPUs of their own where SPLIT_CPUS.
+    config = RealtimeConfig(learner=settings, predictor_backend="auto", split_cpus=SPLIT_CPUS)
     odometry = RealtimeOdometry(_copy(networks), config).start()
     try:
         result = play(odometry, frames, rate_hz=rate_hz)
@@ -223,6 +224,7 @@ def main() -> int:
             "frames": len(frames),
             "rate_hz": args.rate_hz,
             "learner": f"the real-time defaults {REALTIME_LEARNER}, 1 thread, publish every step",
+            "split_cpus": SPLIT_CPUS,
             "lengths_m": list(LENGTHS_M),
             "order": "interleaved: asynchronous, node per repeat",
             "rule": "each node session's t_err within [min - std, max + std] of the async runs'",
