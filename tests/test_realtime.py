@@ -452,6 +452,11 @@ def test_split_cpus_pins_the_learner_and_the_predictors_thread_apart_and_gives_t
     )
     with pytest.raises(ValueError, match="cpus: CPU numbers >= 0"):
         LearnerSettings(cpus=(-1,))
+    # A CPU the machine does not give: the learner's start fails and says which.
+    absent = RealtimeConfig(learner=dataclasses.replace(settings, cpus=(4095,)))
+    with pytest.raises(RuntimeError, match=r"learner cpus \[4095\]"):
+        RealtimeOdometry(nets, absent).start()
+    assert not mp.active_children()
 
 
 @pytest.mark.slow

@@ -233,11 +233,14 @@ def _learner_main(
     from covio.accel import tune_allocator
 
     tune_allocator()
-    if settings.cpus:
-        os.sched_setaffinity(0, settings.cpus)
     torch.set_num_threads(settings.num_threads)
     channel: WeightChannel | None = None
     try:
+        if settings.cpus:
+            try:
+                os.sched_setaffinity(0, settings.cpus)
+            except OSError as exc:  # e.g. a CPU this machine (or container) does not give
+                raise ValueError(f"learner cpus {list(settings.cpus)}: {exc}") from None
         nets = load_checkpoint(source)
         channel = WeightChannel.attach(channel_spec)
         version, published = channel.read_state()
