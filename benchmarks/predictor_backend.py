@@ -41,7 +41,18 @@ RESULTS = Path(__file__).parent / "results" / "predictor_backend.json"
 BACKENDS = ("torch", "onnxruntime")
 
 
-def _run(networks: Any, frames: list, backend: str, learner: bool, rate_hz: float) -> dict:
+def predictor_run(
+    networks: Any,
+    frames: list,
+    backend: str,
+    learner: bool,
+    rate_hz: float,
+    split_cpus: bool = False,
+) -> dict:
+    """One replay of ``frames`` through :class:`covio.realtime.RealtimeOdometry` with the
+    predictor on ``backend`` (one thread), beside the real-time default learner where
+    ``learner``: each kept frame's latency, the adapted fraction and what was pinned (also
+    used by ``benchmarks/realtime_affinity.py``)."""
     from covio.models.bundle import Networks
     from covio.online import OnlineConfig
     from covio.realtime import LearnerSettings, RealtimeConfig, RealtimeOdometry
@@ -50,7 +61,12 @@ def _run(networks: Any, frames: list, backend: str, learner: bool, rate_hz: floa
     copy = Networks(networks.config)
     copy.load_state_dict(networks.state_dict())
     settings = LearnerSettings(online=OnlineConfig(**REALTIME_LEARNER), num_threads=1)
-    config = RealtimeConfig(learner=settings, adapt=learner, predictor_backend=backend)  # type: ignore[arg-type]
+    config = RealtimeConfig(
+        learner=settings,
+        adapt=learner,
+        predictor_backend=backend,  # type: ignore[arg-type]
+        split_cpus=split_cpus,
+    )
     torch.set_num_threads(1)
     odometry = RealtimeOdometry(copy.eval(), config).start()
     try:
@@ -63,11 +79,15 @@ def _run(networks: Any, frames: list, backend: str, learner: bool, rate_hz: floa
         "latencies_s": [e.latency_s for e in result.estimates if e.kept],
         "adapted_fraction": metrics.get("learner_adapted_fraction") if learner else None,
         "late_frames": metrics.get("late_frames"),
+        "cpu_split": odometry.cpu_split,
     }
 
 
-def _summary(runs: list[dict], warmup: int) -> dict[str, Any]:
+def latency_summary(runs: list[dict], warmup: int) -> dict[str, Any]:
+    """Runs of :func:`predictor_run` pooled: percentiles over every run's frames after the
+    first ``warmup``, each run's p95, adapted fraction and late frames."""
     values = np.concatenate([np.asarray(r["latencies_s"][warmup:]) for r in runs]) * 1e3
+    adapted = [r["adapted_fraction"] for r in runs]
     return {
         "runs": len(runs),
         "frames_timed": int(values.size),
@@ -78,21 +98,26 @@ def _summary(runs: list[dict], warmup: int) -> dict[str, Any]:
             round(float(np.percentile(np.asarray(r["latencies_s"][warmup:]) * 1e3, 95)), 2)
             for r in runs
         ],
-        "adapted_fraction": [r["adapted_fraction"] for r in runs],
+        "adapted_fraction": adapted,
+        "adapted_fraction_mean": (None if None in adapted else round(float(np.mean(adapted)), 4)),
         "late_frames": [r["late_frames"] for r in runs],
+        "cpu_split": runs[0]["cpu_split"],
     }
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_latency_arguments(parser: argparse.ArgumentParser, repeats: int, out: Path) -> None:
+    """The drive, rate, repeats, warm-up and output options of the latency benchmarks."""
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--rate-hz", type=float, default=10.0)
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=repeats)
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--domain", default="sunny_city")
-    parser.add_argument("--out", type=Path, default=RESULTS)
-    args = parser.parse_args()
+    parser.add_argument("--out", type=Path, default=out)
 
+
+def shipped_drive(args: argparse.Namespace) -> tuple[Any, list]:
+    """The shipped model and ``--domain``'s synthetic drive at its resolution, with PoseNet's
+    encoder exported for ONNX Runtime beforehand (so no run pays for the export)."""
     from covio.export.pose_encoder import OnnxPoseEncoder
     from covio.models.checkpoint import load_checkpoint
     from covio.synth import SyntheticSequence
@@ -103,6 +128,26 @@ def main() -> int:
     frames = [sequence[i] for i in range(len(sequence))]
     encoder = OnnxPoseEncoder(networks.pose_encoder, height, width, threads=1)
     print(f"ONNX graph: {encoder.path} (exported now: {encoder.exported})", file=sys.stderr)
+    return networks, frames
+
+
+def latency_settings(args: argparse.Namespace, networks: Any) -> dict[str, Any]:
+    """The settings every latency benchmark's results record."""
+    return {
+        "sequence": f"synth:{args.domain}:frames={args.frames}",
+        "resolution": [networks.config.height, networks.config.width],
+        "rate_hz": args.rate_hz,
+        "predictor_threads": 1,
+        "learner": f"the real-time defaults {REALTIME_LEARNER}, 1 thread",
+        "warmup_frames_left_out": args.warmup,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_latency_arguments(parser, repeats=2, out=RESULTS)
+    args = parser.parse_args()
+    networks, frames = shipped_drive(args)
     found: dict[str, dict[str, list[dict]]] = {
         b: {"alone": [], "beside_learner": []} for b in BACKENDS
     }
@@ -110,9 +155,11 @@ def main() -> int:
         for case, learner in (("alone", False), ("beside_learner", True)):
             for backend in BACKENDS:
                 print(f"repeat {repeat + 1}: {backend} {case}", file=sys.stderr)
-                found[backend][case].append(_run(networks, frames, backend, learner, args.rate_hz))
+                found[backend][case].append(
+                    predictor_run(networks, frames, backend, learner, args.rate_hz)
+                )
     table = {
-        b: {case: _summary(runs, args.warmup) for case, runs in cases.items()}
+        b: {case: latency_summary(runs, args.warmup) for case, runs in cases.items()}
         for b, cases in found.items()
     }
     ratios = {
@@ -125,12 +172,7 @@ def main() -> int:
     results = {
         "provenance": provenance("shipped"),
         "settings": {
-            "sequence": f"synth:{args.domain}:frames={args.frames}",
-            "resolution": [height, width],
-            "rate_hz": args.rate_hz,
-            "predictor_threads": 1,
-            "learner": f"the real-time defaults {REALTIME_LEARNER}, 1 thread",
-            "warmup_frames_left_out": args.warmup,
+            **latency_settings(args, networks),
             "order": "interleaved per repeat: alone, then beside the learner; torch, onnxruntime",
         },
         "backends": table,

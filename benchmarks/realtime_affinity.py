@@ -35,14 +35,16 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
-
-import numpy as np
-import torch
 
 from covio.io import atomic_write_text
 from covio.provenance import provenance
-from covio.realtime.defaults import REALTIME_LEARNER
+from predictor_backend import (  # this folder's script
+    add_latency_arguments,
+    latency_settings,
+    latency_summary,
+    predictor_run,
+    shipped_drive,
+)
 
 RESULTS = Path(__file__).parent / "results" / "realtime_affinity.json"
 BACKENDS = ("torch", "onnxruntime")
@@ -50,88 +52,25 @@ SPLITS = (False, True)
 MAX_ADAPTED_DROP = 0.05
 
 
-def _run(networks: Any, frames: list, backend: str, split: bool, rate_hz: float) -> dict:
-    from covio.models.bundle import Networks
-    from covio.online import OnlineConfig
-    from covio.realtime import LearnerSettings, RealtimeConfig, RealtimeOdometry
-    from covio.realtime.playback import play
-
-    copy = Networks(networks.config)
-    copy.load_state_dict(networks.state_dict())
-    settings = LearnerSettings(online=OnlineConfig(**REALTIME_LEARNER), num_threads=1)
-    config = RealtimeConfig(
-        learner=settings,
-        predictor_backend=backend,  # type: ignore[arg-type]
-        split_cpus=split,
-    )
-    torch.set_num_threads(1)
-    odometry = RealtimeOdometry(copy.eval(), config).start()
-    try:
-        assert odometry.predictor is not None and odometry.predictor.backend == backend
-        result = play(odometry, frames, rate_hz=rate_hz)
-    finally:
-        odometry.stop()
-    metrics = result.metrics()
-    return {
-        "latencies_s": [e.latency_s for e in result.estimates if e.kept],
-        "adapted_fraction": metrics.get("learner_adapted_fraction"),
-        "late_frames": metrics.get("late_frames"),
-        "cpu_split": odometry.cpu_split,
-    }
-
-
-def _summary(runs: list[dict], warmup: int) -> dict[str, Any]:
-    values = np.concatenate([np.asarray(r["latencies_s"][warmup:]) for r in runs]) * 1e3
-    adapted = [r["adapted_fraction"] for r in runs]
-    return {
-        "runs": len(runs),
-        "frames_timed": int(values.size),
-        "p50_ms": round(float(np.percentile(values, 50)), 2),
-        "p95_ms": round(float(np.percentile(values, 95)), 2),
-        "max_ms": round(float(values.max()), 2),
-        "per_run_p95_ms": [
-            round(float(np.percentile(np.asarray(r["latencies_s"][warmup:]) * 1e3, 95)), 2)
-            for r in runs
-        ],
-        "adapted_fraction": adapted,
-        "adapted_fraction_mean": round(float(np.mean(adapted)), 4),
-        "late_frames": [r["late_frames"] for r in runs],
-        "cpu_split": runs[0]["cpu_split"],
-    }
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=150)
-    parser.add_argument("--rate-hz", type=float, default=10.0)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--warmup", type=int, default=10)
-    parser.add_argument("--domain", default="sunny_city")
-    parser.add_argument("--out", type=Path, default=RESULTS)
+    add_latency_arguments(parser, repeats=3, out=RESULTS)
     args = parser.parse_args()
-
-    from covio.export.pose_encoder import OnnxPoseEncoder
-    from covio.models.checkpoint import load_checkpoint
-    from covio.synth import SyntheticSequence
-
     if len(os.sched_getaffinity(0)) < 2:
         print("realtime_affinity: needs at least two CPUs to split", file=sys.stderr)
         return 2
-    networks = load_checkpoint("shipped")
-    height, width = networks.config.height, networks.config.width
-    sequence = SyntheticSequence(args.domain, frames=args.frames, height=height, width=width)
-    frames = [sequence[i] for i in range(len(sequence))]
-    encoder = OnnxPoseEncoder(networks.pose_encoder, height, width, threads=1)
-    print(f"ONNX graph: {encoder.path} (exported now: {encoder.exported})", file=sys.stderr)
+    networks, frames = shipped_drive(args)
     found: dict[str, dict[str, list[dict]]] = {b: {"off": [], "on": []} for b in BACKENDS}
     for repeat in range(args.repeats):
         for split in SPLITS:
             for backend in BACKENDS:
                 case = "on" if split else "off"
                 print(f"repeat {repeat + 1}: {backend} split {case}", file=sys.stderr)
-                found[backend][case].append(_run(networks, frames, backend, split, args.rate_hz))
+                found[backend][case].append(
+                    predictor_run(networks, frames, backend, True, args.rate_hz, split)
+                )
     table = {
-        b: {case: _summary(runs, args.warmup) for case, runs in cases.items()}
+        b: {case: latency_summary(runs, args.warmup) for case, runs in cases.items()}
         for b, cases in found.items()
     }
     ratios = {
@@ -149,12 +88,7 @@ def main() -> int:
     results = {
         "provenance": provenance("shipped"),
         "settings": {
-            "sequence": f"synth:{args.domain}:frames={args.frames}",
-            "resolution": [height, width],
-            "rate_hz": args.rate_hz,
-            "predictor_threads": 1,
-            "learner": f"the real-time defaults {REALTIME_LEARNER}, 1 thread",
-            "warmup_frames_left_out": args.warmup,
+            **latency_settings(args, networks),
             "order": "interleaved per repeat: split off, then on; torch, onnxruntime",
             "rule": "split_cpus becomes the default iff, with the PyTorch predictor, the pooled "
             "p95 beside the learner is lower with the split and the mean adapted fraction is "
