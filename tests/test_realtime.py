@@ -422,7 +422,7 @@ def test_split_cpus_pins_the_learner_and_the_predictors_thread_apart_and_gives_t
         seen["during"] = os.sched_getaffinity(0)
         seen["native_id"] = {threading.get_native_id()}
 
-    odometry = RealtimeOdometry(nets, config).start()
+    odometry = RealtimeOdometry(_copy(nets), config).start()  # stop() writes its weights
     try:
         assert odometry.learner is not None and odometry.learner.pid is not None
         assert os.sched_getaffinity(odometry.learner.pid) == {own[-1]}
@@ -455,7 +455,7 @@ def test_split_cpus_pins_the_learner_and_the_predictors_thread_apart_and_gives_t
     # A CPU the machine does not give: the learner's start fails and says which.
     absent = RealtimeConfig(learner=dataclasses.replace(settings, cpus=(4095,)))
     with pytest.raises(RuntimeError, match=r"learner cpus \[4095\]"):
-        RealtimeOdometry(nets, absent).start()
+        RealtimeOdometry(_copy(nets), absent).start()
     assert not mp.active_children()
 
 
@@ -680,7 +680,10 @@ def test_the_learner_takes_the_predictors_pose_features_for_the_same_step(
         b = shared.adapt_triplet(*args, pose_features=job.pose_features)
         assert b.shared_pose_features and not a.shared_pose_features
         assert (b.replay_samples, b.key, b.added) == (a.replay_samples, a.key, a.added)
-        assert b.losses == pytest.approx(a.losses, rel=1e-5, abs=1e-8)
+        # The losses are the last of c = 2 cycles, after one Adam step in which rounding flips
+        # the sign of near-zero gradients (see below): equal to 1e-3, where a wrong map moves
+        # them by per cents.
+        assert b.losses == pytest.approx(a.losses, rel=1e-3, abs=1e-8)
         np.testing.assert_allclose(b.pose, a.pose, atol=1e-5)
         # Adam's steps: the same up to where a gradient near zero meets the rounding (its first
         # step is the gradient's sign, which rounding flips there for about 0.1 % of a tensor's
