@@ -346,7 +346,7 @@ def test_learner_skips_publishes_every_k_survives_crash_and_leaves_no_process(
     )
     config = RealtimeConfig(learner=settings)
     frames = _frames(40)
-    odometry = RealtimeOdometry(nets, config).start()
+    odometry = RealtimeOdometry(_copy(nets), config).start()
     learner = odometry.learner
     assert learner is not None and learner.status == "running"
     shm_name = odometry.channel.spec.name  # type: ignore[union-attr]
@@ -810,7 +810,7 @@ def test_slowed_learner_trains_on_consecutive_kept_triplets_with_the_gate_distan
     kept = [(i, d) for i, _, d in gate_sequence(frames, config.min_distance_m)]
     assert 10 < len(kept) < 40  # the gate drops some frames
     settings = LearnerSettings(online=config, extra_delay_s=0.3)
-    odometry = RealtimeOdometry(nets, RealtimeConfig(learner=settings)).start()
+    odometry = RealtimeOdometry(_copy(nets), RealtimeConfig(learner=settings)).start()
     try:
         result = play(odometry, frames, rate_hz=10.0, drain_s=10.0)
     finally:
