@@ -30,11 +30,8 @@ import argparse
 import json
 import os
 import random
-import signal
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -43,6 +40,7 @@ import numpy as np
 from covio.io import atomic_write_text
 from covio.provenance import provenance
 from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
+from ros2_session import node_session  # this folder's module
 
 RESULTS = Path(__file__).parent / "results" / "ros2_latency.json"
 
@@ -161,56 +159,21 @@ def _session(
     tmp: Path,
 ) -> dict:
     """One node process with ``backend``: publish the frames, gather the Odometry arrivals."""
-    import rclpy
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import String
-
     from covio.ros2.convert import stamp_ns
-    from covio.ros2.play import PlaySettings, publish_frames
 
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    command = [sys.executable, "-m", "covio.ros2", "ros2", "node"]
-    command += ["--checkpoint", str(checkpoint), "--domain-id", str(domain)]
-    command += ["--status-hz", "2", "--predictor-backend", backend]
+    node_args = ["--checkpoint", str(checkpoint), "--status-hz", "2"]
+    node_args += ["--predictor-backend", backend]
     if args.paper_settings:
-        command += ["--paper-settings"]
-    node_log = tmp / f"node-{backend}.log"
-    node_process = subprocess.Popen(
-        command, stdout=node_log.open("wb"), stderr=subprocess.STDOUT, env=env
+        node_args += ["--paper-settings"]
+    summary, arrivals, final = node_session(
+        node_args,
+        frames,
+        domain=domain,
+        rate_hz=args.rate_hz,
+        log_path=tmp / f"node-{backend}.log",
+        settle_s=1.0,
+        record=lambda msg: time.time(),
     )
-    listener = rclpy.create_node("covio_bench_listener")
-    arrivals: dict[tuple[int, int], float] = {}
-    statuses: list[dict] = []
-
-    def on_odometry(msg: Odometry) -> None:
-        arrivals[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.time()
-
-    listener.create_subscription(Odometry, "/covio/odometry", on_odometry, 100)
-    listener.create_subscription(
-        String, "/covio/status", lambda m: statuses.append(json.loads(m.data)), 100
-    )
-    executor = SingleThreadedExecutor()
-    executor.add_node(listener)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
-    player = rclpy.create_node("covio_bench_player")
-    try:
-        deadline = time.monotonic() + 300
-        while listener.count_publishers("/covio/odometry") == 0:
-            if time.monotonic() > deadline or node_process.poll() is not None:
-                raise RuntimeError(f"the node did not come up:\n{node_log.read_text()}")
-            time.sleep(0.1)
-        settings = PlaySettings(rate_hz=args.rate_hz, stamp="now", wait_s=120, linger_s=3)
-        summary = publish_frames(player, frames, settings)
-        time.sleep(1.0)
-        final = statuses[-1] if statuses else {}
-    finally:
-        node_process.send_signal(signal.SIGINT)
-        node_process.wait(120)
-        executor.shutdown()
-        player.destroy_node()
-        listener.destroy_node()
     if final.get("predictor_backend") != backend:
         raise RuntimeError(f"the node ran {final.get('predictor_backend')!r}, not {backend!r}")
     assert summary.image_stamps_s is not None

@@ -30,12 +30,8 @@ import argparse
 import json
 import os
 import random
-import signal
-import subprocess
 import sys
 import tempfile
-import threading
-import time
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +44,7 @@ from covio.evaluation.trajectory import Trajectory
 from covio.io import atomic_write_text
 from covio.provenance import provenance
 from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
+from ros2_session import node_session  # this folder's module
 
 RESULTS = Path(__file__).parent / "results" / "ros2_spread.json"
 LENGTHS_M = (10.0, 20.0, 30.0, 40.0)
@@ -100,54 +97,20 @@ def _node_session(
 ) -> dict[str, Any]:
     """One node process (learner on): publish the frames, collect its Odometry as camera poses
     in frame order."""
-    import rclpy
-    from nav_msgs.msg import Odometry
-    from rclpy.executors import SingleThreadedExecutor
-    from std_msgs.msg import String
-
     from covio.ros2.convert import DEFAULT_T_BASE_CAM, camera_pose, pose_matrix, stamp_ns
-    from covio.ros2.play import PlaySettings, publish_frames
 
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    command = [sys.executable, "-m", "covio.ros2", "ros2", "node", "--checkpoint", str(checkpoint)]
-    command += ["--domain-id", str(domain), "--status-hz", "2", "--depth-hz", "0"]
-    command += ["--predictor-backend", "auto"]
-    node_log = tmp / f"node-{n}.log"
-    process = subprocess.Popen(
-        command, stdout=node_log.open("wb"), stderr=subprocess.STDOUT, env=env
+    node_args = ["--checkpoint", str(checkpoint), "--status-hz", "2", "--depth-hz", "0"]
+    node_args += ["--predictor-backend", "auto"]
+    summary, received, final = node_session(
+        node_args,
+        frames,
+        domain=domain,
+        rate_hz=rate_hz,
+        log_path=tmp / f"node-{n}.log",
+        settle_s=2.0,
+        record=lambda msg: pose_matrix(msg.pose.pose),
+        name="covio_spread",
     )
-    listener = rclpy.create_node("covio_spread_listener")
-    received: dict[tuple[int, int], np.ndarray] = {}
-    statuses: list[dict] = []
-
-    def on_odometry(msg: Odometry) -> None:
-        received[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = pose_matrix(msg.pose.pose)
-
-    listener.create_subscription(Odometry, "/covio/odometry", on_odometry, 100)
-    listener.create_subscription(
-        String, "/covio/status", lambda m: statuses.append(json.loads(m.data)), 100
-    )
-    executor = SingleThreadedExecutor()
-    executor.add_node(listener)
-    threading.Thread(target=executor.spin, daemon=True).start()
-    player = rclpy.create_node("covio_spread_player")
-    try:
-        deadline = time.monotonic() + 300
-        while listener.count_publishers("/covio/odometry") == 0:
-            if time.monotonic() > deadline or process.poll() is not None:
-                raise RuntimeError(f"the node did not come up:\n{node_log.read_text()}")
-            time.sleep(0.1)
-        summary = publish_frames(
-            player, frames, PlaySettings(rate_hz=rate_hz, stamp="now", wait_s=120, linger_s=3)
-        )
-        time.sleep(2.0)
-        final = statuses[-1] if statuses else {}
-    finally:
-        process.send_signal(signal.SIGINT)
-        process.wait(120)
-        executor.shutdown()
-        player.destroy_node()
-        listener.destroy_node()
     assert summary.image_stamps_s is not None
     poses = []
     for stamp in summary.image_stamps_s:
