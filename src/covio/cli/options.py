@@ -497,6 +497,15 @@ def resolve_device_option(args: argparse.Namespace, name: str = "device") -> str
     return str(device)
 
 
+def resolve_realtime_devices(args: argparse.Namespace) -> tuple[str, str]:
+    """``--device`` (the learner's) and ``--predictor-device`` (default: ``--device``)
+    resolved by :func:`resolve_device_option`, for the commands with an asynchronous learner."""
+    device = resolve_device_option(args)
+    if args.predictor_device is None:
+        args.predictor_device = device
+    return device, resolve_device_option(args, "predictor_device")
+
+
 # --------------------------------------------------------------------------- data sources
 def add_source_options(parser: argparse.ArgumentParser) -> None:
     """Options that make sources usable where their data are incomplete (shared by commands)."""

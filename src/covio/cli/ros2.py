@@ -18,7 +18,7 @@ from covio.cli.options import (
     add_split_cpus_option,
     apply_realtime_defaults,
     learner_config,
-    resolve_device_option,
+    resolve_realtime_devices,
     source_options,
 )
 from covio.errors import OptionError
@@ -208,10 +208,7 @@ def node_settings(args: argparse.Namespace) -> object:
     from covio.ros2.node import NodeSettings
 
     apply_realtime_defaults(args, asynchronous=True)  # the precision for --device
-    device = resolve_device_option(args)
-    if args.predictor_device is None:
-        args.predictor_device = device
-    predictor_device = resolve_device_option(args, "predictor_device")
+    device, predictor_device = resolve_realtime_devices(args)
     online = learner_config(args)
     if online.baseline is not None:
         raise OptionError(

@@ -24,7 +24,7 @@ from covio.cli.options import (
     lengths_m,
     live_view,
     positive_int,
-    resolve_device_option,
+    resolve_realtime_devices,
     run_source_options,
 )
 from covio.errors import OptionError
@@ -136,10 +136,7 @@ def _run_async(args: argparse.Namespace, view: LiveView | None) -> None:
     from covio.specs import open_sequences
 
     check_sequence_specs(args.sequences)
-    device = resolve_device_option(args)
-    if args.predictor_device is None:
-        args.predictor_device = device
-    predictor_device = resolve_device_option(args, "predictor_device")
+    device, predictor_device = resolve_realtime_devices(args)
     online = learner_config(args)
     if online.baseline is not None:
         raise OptionError(
