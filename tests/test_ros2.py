@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 
 from covio.data.frame import DataError
+from covio.realtime.defaults import SPLIT_CPUS
 from covio.ros2.convert import (
     DEFAULT_T_BASE_CAM,
     ImageError,
@@ -565,5 +566,15 @@ def test_a_restarted_node_continues_the_learner(checkpoint: Path, tmp_path: Path
     assert updates_second > updates_first, second["log"]
     status = json.loads(second["status"])
     assert status["updates"] >= updates_first and status["deployment"] == 2
+    # The default CPU split (covio.realtime.defaults.SPLIT_CPUS) with the learner on.
+    own = sorted(os.sched_getaffinity(0))
+    if SPLIT_CPUS and len(own) > 1:
+        assert status["cpu_split"] == {
+            "split": True,
+            "predictor_cpus": own[:-1],
+            "learner_cpus": own[-1:],
+        }
+    else:
+        assert status["cpu_split"]["split"] is False
     assert json.loads((state / "current" / "node.json").read_text())["deployment"] == 2
     assert len(second["odometry"]) == FRAMES
