@@ -631,6 +631,28 @@ def test_balanced_order_gives_every_occupied_bin_an_equal_share() -> None:
     assert balanced_order([], 5, seed=0) == []
 
 
+def test_a_weaker_balance_keeps_part_of_each_bins_share() -> None:
+    from covio.pretrain.data import balanced_order
+
+    bins = [3] * 90 + [7] * 10
+    share = {}
+    for strength in (0.0, 0.5, 1.0):
+        order = balanced_order(bins, 4000, seed=3, strength=strength)
+        assert len(order) == 4000
+        share[strength] = sum(i >= 90 for i in order) / len(order)
+    # n_b ** (1 - s): 10 / 100 at 0; sqrt(10) / (sqrt(10) + sqrt(90)) = 0.25 at 0.5; 0.5 at 1
+    assert share[0.0] == pytest.approx(0.10, abs=0.02)
+    assert share[0.5] == pytest.approx(0.25, abs=0.02)
+    assert share[1.0] == pytest.approx(0.50, abs=0.025)
+    assert balanced_order(bins, 50, seed=1) == balanced_order(bins, 50, seed=1, strength=1.0)
+    with pytest.raises(ValueError, match="strength must be in"):
+        balanced_order(bins, 5, seed=0, strength=1.5)
+    with pytest.raises(ValueError, match="only with balance='motion'"):
+        PretrainConfig(balance_strength=0.5)
+    with pytest.raises(ValueError, match=r"balance_strength must be in \[0, 1\]"):
+        PretrainConfig(balance="motion", balance_strength=-0.1)
+
+
 def _turning_sequence(gyro: bool, poses: bool):  # type: ignore[no-untyped-def]
     """10 Hz, 5 m/s, a constant turn of 0.2 rad/s about the camera's y axis (yaw)."""
     from covio.data.frame import Frame, FrameList, Imu
@@ -673,20 +695,21 @@ def test_a_balanced_run_trains_and_refuses_an_unknown_balance(
 ) -> None:
     import covio.pretrain.loop as loop
 
-    drawn: list[tuple[int, int]] = []
+    drawn: list[tuple[int, int, float]] = []
     real = loop.balanced_order
 
-    def recorded(bins, count, seed):  # type: ignore[no-untyped-def]
-        drawn.append((len(bins), count))
-        return real(bins, count, seed)
+    def recorded(bins, count, seed, strength):  # type: ignore[no-untyped-def]
+        drawn.append((len(bins), count, strength))
+        return real(bins, count, seed, strength)
 
     monkeypatch.setattr(loop, "balanced_order", recorded)
-    config = dataclasses.replace(TINY, balance="motion")
+    config = dataclasses.replace(TINY, balance="motion", balance_strength=0.5)
     nets = pretrain(config, tmp_path / "run", progress=False)
     # the epoch's order came from the balanced draw, one bin per triplet, as many draws
-    assert len(drawn) == config.epochs and all(n == count > 0 for n, count in drawn)
+    assert len(drawn) == config.epochs and all(n == count > 0 for n, count, _ in drawn)
+    assert {strength for _, _, strength in drawn} == {0.5}
     assert all(torch.isfinite(v).all() for v in nets.state_dict().values() if v.is_floating_point())
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert stored["balance"] == "motion"
+    assert stored["balance"] == "motion" and stored["balance_strength"] == 0.5
     with pytest.raises(ValueError, match="balance: one of"):
         PretrainConfig(balance="speed")

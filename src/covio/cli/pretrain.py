@@ -63,6 +63,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="each epoch's order: none (a shuffle, the paper's) or motion (every speed × turn "
         "bin of the triplets equally likely; see PretrainConfig.balance)",
     )
+    parser.add_argument(
+        "--balance-strength",
+        type=float,
+        default=d.balance_strength,
+        metavar="S",
+        help="with --balance motion: a bin drawn with probability proportional to its triplets "
+        "to the power 1 - S (1: every bin equally likely; 0.5: square-root balanced; 0: as a "
+        f"shuffle would; default {d.balance_strength:g})",
+    )
     parser.add_argument("--height", type=int, default=d.height)
     parser.add_argument("--width", type=int, default=d.width)
     parser.add_argument(
@@ -257,6 +266,7 @@ def run(args: argparse.Namespace) -> int:
             still_pairs=args.still_pairs,
             drives=tuple(args.drives),
             balance=args.balance,
+            balance_strength=args.balance_strength,
         )
         config.model_config()
     if args.resume and (args.out / "config.json").exists():

@@ -106,6 +106,11 @@ class PretrainConfig:
             draws as triplets. Uniform drawing leaves sharp turns and creeping a few per cent of
             the steps; balanced, each bin gets its share, its triplets repeated within the epoch
             where it has few.
+        balance_strength: with ``balance="motion"``, how far the draw leans from the shuffle's
+            share of each bin to an equal one: a bin drawn with probability proportional to
+            ``n_b ** (1 − balance_strength)`` (``n_b`` its triplets): 1 (default) every bin
+            equally likely, 0.5 square-root balanced (a common bin keeps more of its share),
+            0 as a shuffle would draw them.
     """
 
     domains: tuple[str, ...] = ("sunny_city",)
@@ -142,11 +147,16 @@ class PretrainConfig:
     still_pairs: bool = False
     drives: tuple[str, ...] = ()
     balance: str = "none"
+    balance_strength: float = 1.0
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
         if self.balance not in BALANCES:
             raise ValueError(f"balance: one of {BALANCES}, got {self.balance!r}")
+        if not 0.0 <= self.balance_strength <= 1.0:
+            raise ValueError(f"balance_strength must be in [0, 1], got {self.balance_strength}")
+        if self.balance_strength != 1.0 and self.balance != "motion":
+            raise ValueError("balance_strength applies only with balance='motion'")
         if self.drives:
             from covio.synth import load_drive
 

@@ -42,10 +42,14 @@ def motion_bin(distance_m: float, turn_deg: float | None) -> int:
     return speed * (len(TURN_EDGES_DEG) + 1) + turn
 
 
-def balanced_order(bins: Sequence[int], count: int, seed: int) -> list[int]:
-    """``count`` indices of triplets whose motion bins are ``bins``, drawn so that every
-    occupied bin is equally likely (a bin uniformly, then its triplets in a shuffled cycle:
-    no triplet of a bin again before all of that bin's were drawn); seeded, deterministic."""
+def balanced_order(bins: Sequence[int], count: int, seed: int, strength: float = 1.0) -> list[int]:
+    """``count`` indices of triplets whose motion bins are ``bins``: a bin drawn with
+    probability proportional to ``n_b ** (1 − strength)`` (``n_b`` its triplets; ``strength``
+    1: every occupied bin equally likely; 0.5: square-root balanced; 0: as often as a shuffle
+    would draw it), then its triplets in a shuffled cycle: no triplet of a bin again before all
+    of that bin's were drawn; seeded, deterministic."""
+    if not 0.0 <= strength <= 1.0:
+        raise ValueError(f"balance strength must be in [0, 1], got {strength}")
     rng = np.random.default_rng(seed)
     groups: dict[int, list[int]] = {}
     for index, b in enumerate(bins):
@@ -53,9 +57,12 @@ def balanced_order(bins: Sequence[int], count: int, seed: int) -> list[int]:
     if not groups:
         return []
     occupied = sorted(groups)
+    weights = np.array([len(groups[b]) for b in occupied], dtype=np.float64) ** (1.0 - strength)
+    # strength 1 draws without ``p``: the same stream, so the same order, as before it existed
+    p = None if strength == 1.0 else weights / weights.sum()
     cycles: dict[int, list[int]] = {b: [] for b in occupied}
     order = []
-    for b in rng.choice(occupied, size=count):
+    for b in rng.choice(occupied, size=count, p=p):
         cycle = cycles[int(b)]
         if not cycle:
             cycle.extend(rng.permutation(groups[int(b)]).tolist())

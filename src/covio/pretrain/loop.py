@@ -290,7 +290,10 @@ def _train_epoch(run: _Run, model: nn.Module, epoch: int, steps: int, writer: An
     # Same order on every rank (seeded by epoch), then a disjoint share per rank.
     if config.balance == "motion":
         order = balanced_order(
-            run.dataset.motion_bins, len(run.dataset), config.seed * 100003 + epoch
+            run.dataset.motion_bins,
+            len(run.dataset),
+            config.seed * 100003 + epoch,
+            config.balance_strength,
         )
     else:
         order = torch.randperm(
