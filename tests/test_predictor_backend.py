@@ -142,6 +142,77 @@ def test_a_fresh_export_that_does_not_match_pytorch_is_refused(
         pose_encoder.OnnxPoseEncoder(_nets(0).pose_encoder, H, W)
 
 
+@pytest.fixture(scope="module")
+def int8_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """``<cache>/onnx``, holding the int8 graph of ``_nets(0)``'s encoder (quantised once for
+    the module: the export and the calibration take seconds)."""
+    pytest.importorskip("onnx")
+    from covio.export.pose_encoder import OnnxPoseEncoder
+
+    folder = tmp_path_factory.mktemp("int8-cache") / "onnx"
+    encoder = OnnxPoseEncoder(_nets(0).pose_encoder, H, W, threads=1, cache=folder, int8=True)
+    assert encoder.exported and encoder.path.name.endswith("-int8-synth1.onnx")
+    return folder
+
+
+def test_the_int8_graph_is_quantised_and_close_to_pytorch(int8_cache: Path) -> None:
+    import onnx
+
+    from covio.export.pose_encoder import INT8_TOLERANCE, OnnxPoseEncoder
+
+    nets = _nets(0)
+    encoder = OnnxPoseEncoder(nets.pose_encoder, H, W, threads=1, cache=int8_cache, int8=True)
+    assert not encoder.exported  # the module's file, found by the weights' key
+    names = sorted(p.name for p in int8_cache.iterdir())
+    assert len(names) == 2 and encoder.path.name in names  # the float32 graph it came from
+    assert encoder.path.name.replace("-int8-synth1", "") in names
+    graph = onnx.load(str(encoder.path)).graph
+    ops = {node.op_type for node in graph.node}
+    assert {"QuantizeLinear", "DequantizeLinear"} <= ops  # integer activations between layers
+    int8_weights = [t for t in graph.initializer if t.data_type == onnx.TensorProto.INT8]
+    assert len(int8_weights) >= 5  # every convolution's weights stored as int8
+    assert 0.0 < encoder.relative_error <= INT8_TOLERANCE
+    # on a pair it was neither calibrated nor checked on: near PyTorch's, but not its rounding
+    pair = torch.rand(1, 6, H, W, generator=torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        expected = nets.pose_encoder(pair)[-1]
+    got = encoder(pair)
+    assert got.dtype == torch.float32 and got.shape == expected.shape
+    relative = float((got - expected).norm() / expected.norm())
+    assert 1e-3 < relative < 0.25, relative
+
+
+def test_the_int8_predictor_stays_near_pytorchs_poses(
+    int8_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("COVIO_CACHE_DIR", str(int8_cache.parent))
+    nets = _nets(0)
+    int8 = Predictor(_copy(nets), min_distance_m=0.0, backend="onnxruntime-int8", threads=1)
+    plain = Predictor(_copy(nets), min_distance_m=0.0, backend="torch")
+    assert int8.backend == "onnxruntime-int8" and int8.onnx_encoder is not None
+    assert int8.onnx_encoder.int8 and not int8.onnx_encoder.exported
+    gaps = []
+    for frame in _frames(6):
+        a, b = int8.predict(frame).pose, plain.predict(frame).pose
+        if np.linalg.norm(b[:3, 3]) > 0:
+            gaps.append(np.linalg.norm(a[:3, 3] - b[:3, 3]) / np.linalg.norm(b[:3, 3]))
+        assert np.abs(a[:3, :3] - b[:3, :3]).max() < 1e-3
+    assert len(gaps) == 5 and max(gaps) < 0.15 and min(gaps) > 1e-4  # quantised, and close
+
+
+def test_an_int8_graph_that_fails_its_check_is_refused(
+    int8_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import covio.export.pose_encoder as pose_encoder
+
+    monkeypatch.setattr(pose_encoder, "INT8_TOLERANCE", -1.0)
+    folder = int8_cache.parent / "refused"
+    shutil.copytree(int8_cache, folder)
+    # the cached file fails, is quantised again, and the fresh one fails too: an error
+    with pytest.raises(OnnxExportError, match="int8 features differ from PyTorch's"):
+        pose_encoder.OnnxPoseEncoder(_nets(0).pose_encoder, H, W, cache=folder, int8=True)
+
+
 def test_backend_choices_and_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     import covio.export.pose_encoder as pose_encoder
 
@@ -159,6 +230,13 @@ def test_backend_choices_and_errors(monkeypatch: pytest.MonkeyPatch) -> None:
     assert missing.backend == "torch" and "no_such_module_here" in (missing.backend_note or "")
     with pytest.raises(ValueError, match="predictor_backend"):
         RealtimeConfig(predictor_backend="bogus")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"'onnxruntime-int8': .*fp32 only"):
+        Predictor(nets, precision="bf16", backend="onnxruntime-int8")
+    monkeypatch.setattr(pose_encoder, "_MODULES", ("onnxruntime",))
+    monkeypatch.setattr(pose_encoder, "_INT8_MODULES", ("no_onnx_here",))
+    with pytest.raises(ValueError, match="no_onnx_here not installed"):
+        Predictor(nets, backend="onnxruntime-int8")
+    assert pose_encoder.unavailable_reason() is None  # float32 needs no onnx
 
 
 def test_auto_falls_back_to_pytorch_with_a_warning_when_the_export_fails(

@@ -796,11 +796,13 @@ def add_predictor_backend_option(parser: argparse.ArgumentParser | Any) -> None:
     no torch)."""
     parser.add_argument(
         "--predictor-backend",
-        choices=("auto", "torch", "onnxruntime"),
+        choices=("auto", "torch", "onnxruntime", "onnxruntime-int8"),
         default="torch",
         help="what runs the predictor's PoseNet encoder: torch (default), onnxruntime (CPU, "
-        "fp32; exported once into covio's cache folder) or auto (onnxruntime where it can run, "
-        "else torch); benchmarks/predictor_backend.py chose the default",
+        "fp32; exported once into covio's cache folder), onnxruntime-int8 (the same graph "
+        "quantised to int8, calibrated on covio's synthetic domains; faster, its poses within "
+        "the quantisation's error) or auto (fp32 onnxruntime where it can run, else torch); "
+        "benchmarks/predictor_backend.py chose the default",
     )
 
 

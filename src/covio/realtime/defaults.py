@@ -76,11 +76,12 @@ def realtime_precision(
     several times slower; on CUDA fp32 is the paper's). ``amx_bf16``: whether the CPU has the
     units (default: read from ``/proc/cpuinfo``, :func:`covio.provenance.cpu_description`);
     ``accuracy_holds``: default :data:`BF16_ACCURACY_HOLDS`; ``predictor_backend``: what runs
-    the predictor's encoder (``"onnxruntime"`` runs fp32 only, so fp32 then)."""
+    the predictor's encoder (``"onnxruntime"`` and ``"onnxruntime-int8"`` take float32 input
+    only, so fp32 then)."""
     if device_type != "cpu":
         return "fp32", f"fp32 on {device_type} (the paper's)"
-    if predictor_backend == "onnxruntime":
-        return "fp32", "fp32: the ONNX Runtime predictor runs fp32 only"
+    if predictor_backend in ("onnxruntime", "onnxruntime-int8"):
+        return "fp32", f"fp32: the ONNX Runtime predictor ({predictor_backend}) runs fp32 only"
     if amx_bf16 is None:
         from covio.provenance import cpu_description
 

@@ -16,7 +16,10 @@ installed) PoseNet's frozen encoder runs as an ONNX graph in ONNX Runtime
 (:class:`covio.export.pose_encoder.OnnxPoseEncoder`, exported once into covio's cache folder)
 and the pose decoder, the part that learns, stays in PyTorch: the same poses to float32
 rounding; on the project's 2-core CPUs 0.79× PyTorch's time at p50 alone, but no shorter tail
-beside the learner (``benchmarks/predictor_backend.py``), so PyTorch is the default.
+beside the learner (``benchmarks/predictor_backend.py``), so PyTorch is the default. With
+``backend="onnxruntime-int8"`` the graph is also quantised to int8 (calibrated on covio's
+built-in synthetic domains, cached likewise): faster again, its poses within the quantisation's
+error of PyTorch's (:mod:`covio.export.pose_encoder`).
 """
 
 from __future__ import annotations
@@ -48,8 +51,8 @@ if TYPE_CHECKING:
 __all__ = ["PREDICTOR_BACKENDS", "PoseEstimate", "Predictor", "PredictorBackend"]
 
 POSE_PREFIX = "pose_decoder."
-PredictorBackend = Literal["torch", "onnxruntime", "auto"]
-PREDICTOR_BACKENDS: tuple[str, ...] = ("torch", "onnxruntime", "auto")
+PredictorBackend = Literal["torch", "onnxruntime", "onnxruntime-int8", "auto"]
+PREDICTOR_BACKENDS: tuple[str, ...] = ("torch", "onnxruntime", "onnxruntime-int8", "auto")
 
 
 @dataclass(frozen=True)
@@ -100,14 +103,16 @@ class Predictor:
         backend: what runs PoseNet's encoder: ``"torch"`` (default), ``"onnxruntime"`` (CPU,
             ``fp32`` only; a :class:`ValueError` otherwise, and
             :class:`covio.export.onnx.OnnxExportError` where ONNX Runtime is missing or the
-            export fails) or ``"auto"`` (ONNX Runtime where it can run, with one warning where
-            its export fails, else PyTorch). :attr:`backend` says which one runs.
+            export fails), ``"onnxruntime-int8"`` (the same graph quantised to int8, the same
+            conditions and errors; its features are the float32 encoder's to about 4 %) or
+            ``"auto"`` (float32 ONNX Runtime where it can run, with one warning where its
+            export fails, else PyTorch). :attr:`backend` says which one runs.
         threads: ONNX Runtime's threads (``None``: ``torch.get_num_threads()``).
         cpus: pin every thread that calls :meth:`predict` to these CPUs (``()``: leave them;
             :meth:`release_cpus` gives each its earlier CPUs back).
 
     Attributes:
-        backend: ``"torch"`` or ``"onnxruntime"``, the one running.
+        backend: ``"torch"``, ``"onnxruntime"`` or ``"onnxruntime-int8"``, the one running.
         backend_note: why ``"auto"`` chose PyTorch (``None`` otherwise).
         last_pair_feature: ``(earlier index, features)`` of the last network pass: the frozen
             encoder's last map ``(C, H/32, W/32)`` float32 of the pair (the previous kept frame,
@@ -177,27 +182,28 @@ class Predictor:
         from covio.export.onnx import OnnxExportError
         from covio.export.pose_encoder import OnnxPoseEncoder, unavailable_reason
 
+        int8 = backend == "onnxruntime-int8"
         why = None
         if self.device.type != "cpu":
             why = f"ONNX Runtime runs the predictor on the CPU only (device {self.device})"
         elif self.precision != "fp32":
             why = f"ONNX Runtime runs the predictor in fp32 only (precision {self.precision})"
         else:
-            why = unavailable_reason()
+            why = unavailable_reason(int8)
         if why is not None:
-            if backend == "onnxruntime":
-                raise ValueError(f"backend 'onnxruntime': {why}")
+            if backend != "auto":
+                raise ValueError(f"backend {backend!r}: {why}")
             return "torch", why
         try:
             self.onnx_encoder = OnnxPoseEncoder(
-                self.pose_encoder, self.height, self.width, threads=threads
+                self.pose_encoder, self.height, self.width, threads=threads, int8=int8
             )
         except OnnxExportError as exc:
-            if backend == "onnxruntime":
+            if backend != "auto":
                 raise
             warnings.warn(f"predictor: PyTorch instead of ONNX Runtime ({exc})", stacklevel=3)
             return "torch", str(exc)
-        return "onnxruntime", None
+        return ("onnxruntime-int8" if int8 else "onnxruntime"), None
 
     def reset(self) -> None:
         """Start a new trajectory (the weights stay)."""
