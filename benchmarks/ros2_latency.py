@@ -11,12 +11,13 @@ the latency of a frame is the wall time at which its Odometry arrives minus its 
 loopback DDS). The node's own figure (image callback → Odometry published) comes from its status
 topic. The first ``--warmup`` frames are left out of the percentiles.
 
-Each of ``--backends`` (default: ``torch`` and ``onnxruntime``, what runs the predictor's PoseNet
-encoder, ``covio ros2 node --predictor-backend``) gets ``--repeats`` sessions, interleaved
-(torch, onnxruntime, torch, ...) so that a change in the machine's load falls on both; the
-pooled latencies of a backend's sessions give its percentiles, and the ratio of the two
-backends' p50 and p95 is taken within this run only. The ONNX graph is exported (or found in
-covio's cache) before the first session, so no session waits for an export.
+Each of ``--backends`` (default: ``torch`` and ``onnxruntime``; also ``onnxruntime-int8`` and
+``auto``: what runs the predictor's PoseNet encoder, ``covio ros2 node --predictor-backend``)
+gets ``--repeats`` sessions, interleaved (torch, onnxruntime, torch, ...) so that a change in
+the machine's load falls on all; the pooled latencies of a backend's sessions give its
+percentiles, and each backend's p50 and p95 over PyTorch's are taken within this run only. The
+ONNX graphs are exported (or found in covio's cache) before the first session, so no session
+waits for an export.
 
 Writes benchmarks/results/ros2_latency.json (with :func:`covio.provenance.provenance`) and
 prints it:
@@ -55,7 +56,12 @@ def main() -> int:
     parser.add_argument(
         "--paper-settings", action="store_true", help="the node's learner with b = 3, c = 5"
     )
-    parser.add_argument("--backends", nargs="+", default=["torch", "onnxruntime"])
+    parser.add_argument(
+        "--backends",
+        nargs="+",
+        choices=["torch", "onnxruntime", "onnxruntime-int8", "auto"],
+        default=["torch", "onnxruntime"],
+    )
     parser.add_argument("--repeats", type=int, default=2, help="sessions per backend")
     args = parser.parse_args()
 
@@ -70,11 +76,12 @@ def main() -> int:
     frames = [sequence[i] for i in range(len(sequence))]
     print(f"rendered {len(frames)} frames in {time.perf_counter() - began:.1f} s", file=sys.stderr)
 
-    if "onnxruntime" in args.backends:
+    for int8 in {b == "onnxruntime-int8" for b in args.backends if b != "torch"}:
         from covio.export.pose_encoder import OnnxPoseEncoder
 
-        encoder = OnnxPoseEncoder(networks.pose_encoder, height, width, threads=1)
-        print(f"ONNX graph: {encoder.path} (exported now: {encoder.exported})", file=sys.stderr)
+        # made before the sessions, so that none pays for the export (or the quantisation)
+        encoder = OnnxPoseEncoder(networks.pose_encoder, height, width, threads=1, int8=int8)
+        print(f"ONNX graph: {encoder.path} (made now: {encoder.exported})", file=sys.stderr)
 
     domain = random.Random(os.getpid()).randint(100, 199)
     configure_dds(domain_id=domain)
@@ -116,11 +123,11 @@ def main() -> int:
         },
         "backends": runs,
     }
-    if {"torch", "onnxruntime"} <= set(runs):
-        results["onnxruntime_over_torch"] = {
-            key: runs["onnxruntime"][key] / runs["torch"][key]
+    for backend in (b for b in runs if b != "torch" and "torch" in runs):
+        results[f"{backend}_over_torch"] = {
+            key: runs[backend][key] / runs["torch"][key]
             for key in ("latency_p50_s", "latency_p95_s")
-            if runs["onnxruntime"].get(key) and runs["torch"].get(key)
+            if runs[backend].get(key) and runs["torch"].get(key)
         }
     text = json.dumps(results, indent=1) + "\n"
     atomic_write_text(args.out, text)  # creates the folder
