@@ -6,7 +6,9 @@ ONNX graph in ONNX Runtime, the decoder in PyTorch, :mod:`covio.export.pose_enco
 script runs :class:`covio.realtime.RealtimeOdometry` on a synthetic drive (the shipped model at
 its 320×96) replayed at ``--rate-hz``, one torch thread for the predictor: once with the
 learner off (the predictor alone) and once beside the learner with ``covio run --async``'s
-defaults (the real-time settings of :mod:`covio.realtime.defaults`, one thread). The latency of
+defaults (the real-time settings of :mod:`covio.realtime.defaults`, one thread; the CPU split
+as ``covio run --async``'s default, :data:`covio.realtime.defaults.SPLIT_CPUS`, since the split
+became the default on 2026-12-24; earlier runs had none). The latency of
 a frame is :attr:`covio.realtime.PoseEstimate.latency_s` (resize, weight swap, PoseNet, pose);
 frames the gate skips (no network pass) and the first ``--warmup`` are left out. The runs are
 interleaved (torch, onnxruntime, torch, …; ``--repeats`` each), so a change of the machine's
@@ -35,7 +37,7 @@ import torch
 
 from covio.io import atomic_write_text
 from covio.provenance import provenance
-from covio.realtime.defaults import REALTIME_LEARNER
+from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
 
 RESULTS = Path(__file__).parent / "results" / "predictor_backend.json"
 BACKENDS = ("torch", "onnxruntime")
@@ -156,7 +158,7 @@ def main() -> int:
             for backend in BACKENDS:
                 print(f"repeat {repeat + 1}: {backend} {case}", file=sys.stderr)
                 found[backend][case].append(
-                    predictor_run(networks, frames, backend, learner, args.rate_hz)
+                    predictor_run(networks, frames, backend, learner, args.rate_hz, SPLIT_CPUS)
                 )
     table = {
         b: {case: latency_summary(runs, args.warmup) for case, runs in cases.items()}
@@ -174,6 +176,7 @@ def main() -> int:
         "settings": {
             **latency_settings(args, networks),
             "order": "interleaved per repeat: alone, then beside the learner; torch, onnxruntime",
+            "split_cpus": SPLIT_CPUS,
         },
         "backends": table,
         "onnxruntime_over_torch": ratios,
