@@ -261,7 +261,7 @@ def test_the_cli_offers_the_predictors_backends() -> None:
     parser = build_parser()
     common = ["--checkpoint", "shipped", "synth:sunny_city"]
     run = parser.parse_args(["run", "--async", *common])
-    assert run.predictor_backend == "torch"  # benchmarks/predictor_backend.py's rule chose it
+    assert run.predictor_backend == "auto"  # benchmarks/predictor_backend.py's rule chose it
     node = parser.parse_args(["ros2", "node", "--predictor-backend", "onnxruntime"])
     assert node.predictor_backend == "onnxruntime"
     for backend in PREDICTOR_BACKENDS:  # the CLI spells the choices itself (no torch for --help)

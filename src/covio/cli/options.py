@@ -797,12 +797,13 @@ def add_predictor_backend_option(parser: argparse.ArgumentParser | Any) -> None:
     parser.add_argument(
         "--predictor-backend",
         choices=("auto", "torch", "onnxruntime", "onnxruntime-int8"),
-        default="torch",
-        help="what runs the predictor's PoseNet encoder: torch (default), onnxruntime (CPU, "
-        "fp32; exported once into covio's cache folder), onnxruntime-int8 (the same graph "
-        "quantised to int8, calibrated on covio's synthetic domains; faster, its poses within "
-        "the quantisation's error) or auto (fp32 onnxruntime where it can run, else torch); "
-        "benchmarks/predictor_backend.py chose the default",
+        default="auto",
+        help="what runs the predictor's PoseNet encoder: auto (default: onnxruntime where it "
+        "can run, i.e. on the CPU in fp32 with the robot extra installed, else torch), torch, "
+        "onnxruntime (CPU, fp32; exported once into covio's cache folder) or onnxruntime-int8 "
+        "(the same graph quantised to int8, calibrated on covio's synthetic domains: faster, "
+        "its poses within the quantisation's error); benchmarks/predictor_backend.py chose "
+        "the default",
     )
 
 

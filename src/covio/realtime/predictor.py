@@ -12,14 +12,14 @@ from the IMU distance, PoseNet's translation giving only the direction: what the
 (:func:`covio.inertial.with_gyro_rotation`).
 
 With ``backend="onnxruntime"`` (``"auto"`` picks it on the CPU in float32 where ONNX Runtime is
-installed) PoseNet's frozen encoder runs as an ONNX graph in ONNX Runtime
-(:class:`covio.export.pose_encoder.OnnxPoseEncoder`, exported once into covio's cache folder)
-and the pose decoder, the part that learns, stays in PyTorch: the same poses to float32
-rounding; on the project's 2-core CPUs 0.79× PyTorch's time at p50 alone, but no shorter tail
-beside the learner (``benchmarks/predictor_backend.py``), so PyTorch is the default. With
-``backend="onnxruntime-int8"`` the graph is also quantised to int8 (calibrated on covio's
-built-in synthetic domains, cached likewise): faster again, its poses within the quantisation's
-error of PyTorch's (:mod:`covio.export.pose_encoder`).
+installed; ``auto`` is the CLI's default) PoseNet's frozen encoder runs as an ONNX graph in ONNX
+Runtime (:class:`covio.export.pose_encoder.OnnxPoseEncoder`, exported once into covio's cache
+folder) and the pose decoder, the part that learns, stays in PyTorch: the same poses to float32
+rounding; on the project's 2-core CPUs 0.88× PyTorch's p95 beside the learner
+(``benchmarks/predictor_backend.py``). With ``backend="onnxruntime-int8"`` the graph is also
+quantised to int8 (calibrated on covio's built-in synthetic domains, cached likewise): 0.47×
+PyTorch's p95 there, its poses within the quantisation's error of PyTorch's
+(``benchmarks/predictor_int8.py``; not the default: one drive's r_err moved 15 %).
 """
 
 from __future__ import annotations

@@ -130,7 +130,8 @@ class NodeSettings:
             :func:`covio.accel.resolve_device`, ``auto`` included).
         predictor_device: where the predictor's PoseNet runs (the same names).
         predictor_backend: what runs the predictor's PoseNet encoder (``auto``, ``torch``,
-            ``onnxruntime``; :class:`covio.realtime.Predictor`); the status names the one running.
+            ``onnxruntime``, ``onnxruntime-int8``; :class:`covio.realtime.Predictor`; ``covio
+            ros2 node``'s default is ``auto``); the status names the one running.
         share_pose_features: the learner takes the predictor's PoseNet-encoder maps of each
             kept pair (:attr:`covio.realtime.RealtimeConfig.share_pose_features`).
         catch_up: up to this many skipped triplets join the learner's next step
