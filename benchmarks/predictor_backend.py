@@ -27,7 +27,6 @@ prints it:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from covio.io import atomic_write_text
+from covio.io import write_json
 from covio.provenance import provenance
 from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
 
@@ -185,9 +184,7 @@ def main() -> int:
             <= table["torch"]["beside_learner"]["p95_ms"]
         ),
     }
-    text = json.dumps(results, indent=1) + "\n"
-    atomic_write_text(args.out, text)  # creates the folder
-    print(text)
+    print(write_json(args.out, results))  # creates the folder
     return 0
 
 

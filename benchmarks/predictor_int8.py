@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from covio.io import atomic_write_text
+from covio.io import write_json
 from covio.provenance import provenance
 from predictor_backend import (  # this folder's script
     add_latency_arguments,
@@ -207,9 +207,7 @@ def main() -> int:
             None if not table else bool(table["onnxruntime-int8"]["p95_ms"] <= 50.0)
         ),
     }
-    text = json.dumps(results, indent=1) + "\n"
-    atomic_write_text(args.out, text)  # creates the folder
-    print(text)
+    print(write_json(args.out, results))  # creates the folder
     return 0
 
 

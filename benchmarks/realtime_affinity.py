@@ -31,12 +31,11 @@ prints it:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
 
-from covio.io import atomic_write_text
+from covio.io import write_json
 from covio.provenance import provenance
 from predictor_backend import (  # this folder's script
     add_latency_arguments,
@@ -99,9 +98,7 @@ def main() -> int:
         "torch_adapted_fraction_drop": round(adapted_drop, 4),
         "split_cpus_default": split_default,
     }
-    text = json.dumps(results, indent=1) + "\n"
-    atomic_write_text(args.out, text)  # creates the folder
-    print(text)
+    print(write_json(args.out, results))  # creates the folder
     return 0
 
 

@@ -28,7 +28,6 @@ prints it:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import random
 import sys
@@ -38,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from covio.io import atomic_write_text
+from covio.io import write_json
 from covio.provenance import provenance
 from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
 from ros2_session import node_session  # this folder's module
@@ -129,9 +128,7 @@ def main() -> int:
             for key in ("latency_p50_s", "latency_p95_s")
             if runs[backend].get(key) and runs["torch"].get(key)
         }
-    text = json.dumps(results, indent=1) + "\n"
-    atomic_write_text(args.out, text)  # creates the folder
-    print(text)
+    print(write_json(args.out, results))  # creates the folder
     return 0
 
 

@@ -27,7 +27,6 @@ prints it:
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import random
 import sys
@@ -41,7 +40,7 @@ import torch
 from covio.evaluation.errors import EvaluationError
 from covio.evaluation.kitti import kitti_errors
 from covio.evaluation.trajectory import Trajectory
-from covio.io import atomic_write_text
+from covio.io import write_json
 from covio.provenance import provenance
 from covio.realtime.defaults import REALTIME_LEARNER, SPLIT_CPUS
 from ros2_session import node_session  # this folder's module
@@ -197,9 +196,7 @@ def main() -> int:
         "node_within_spread": all(r["within_spread"] for r in runs["node"]),
         **runs,
     }
-    text = json.dumps(results, indent=1) + "\n"
-    atomic_write_text(args.out, text)  # creates the folder
-    print(text)
+    print(write_json(args.out, results))  # creates the folder
     return 0
 
 

@@ -76,3 +76,13 @@ def test_the_evaluate_command_writes_its_json_under_the_umask(tmp_path, umask):
     out = tmp_path / "metrics.json"
     assert main(["evaluate", "--gt", str(gt), "--est", str(gt), "--output", str(out)]) == 0
     assert _mode(out) == 0o644
+
+
+def test_write_json_writes_atomically_and_returns_the_text(tmp_path: Path) -> None:
+    from covio.io import write_json
+
+    path = tmp_path / "new" / "results.json"  # its folder created
+    text = write_json(path, {"a": [1, 2], "b": None})
+    assert path.read_text() == text == '{\n "a": [\n  1,\n  2\n ],\n "b": null\n}\n'
+    assert write_json(path, {"c": 1}, indent=2) == '{\n  "c": 1\n}\n' == path.read_text()
+    assert sorted(p.name for p in path.parent.iterdir()) == ["results.json"]  # no temporary left

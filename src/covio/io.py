@@ -22,6 +22,7 @@ __all__ = [
     "cache_dir",
     "check_or_write_json",
     "current_umask",
+    "write_json",
 ]
 
 
@@ -79,6 +80,14 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
 
 def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def write_json(path: str | Path, data: object, indent: int = 1) -> str:
+    """``data`` as JSON (``indent``, a final newline) written atomically to ``path`` (its
+    folder created); returns the text, for a benchmark to print what it wrote."""
+    text = json.dumps(data, indent=indent) + "\n"
+    atomic_write_text(path, text)
+    return text
 
 
 def check_or_write_json(
