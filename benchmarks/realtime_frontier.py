@@ -38,9 +38,15 @@ every chosen setting runs twice, without and with ``--gyro loss`` at weight ``MU
 ``"<setting> + gyro loss"``), so that the two are compared on the same drives in the same run;
 no default is chosen from such a run.
 
+The asynchronous runs use PyTorch's predictor without the CPU split, as the sweep that chose
+the default ran (c04e2b2); ``--split-cpus on`` and ``--predictor-backend auto`` run them as
+``covio run --async`` does now, and ``--repeats K`` gives each setting K runs per drive (rows
+``"<setting> (run k)"``), for the spread between runs.
+
     OMP_NUM_THREADS=2 .venv/bin/python benchmarks/realtime_frontier.py \\
         [--checkpoint CKPT] [--out benchmarks/results/realtime_frontier.json] \\
-        [--settings NAME ...] [--gyro-loss-weight MU]
+        [--settings NAME ...] [--gyro-loss-weight MU] [--split-cpus on] \\
+        [--predictor-backend auto] [--repeats K]
 """
 
 from __future__ import annotations
@@ -161,12 +167,23 @@ def drives(height: int, width: int, gyro: bool = False) -> dict[str, list[Frame]
 
 
 def asynchronous(
-    nets: Networks, frames: list[Frame], online: OnlineConfig, name: str, catch_up: int = 0
+    nets: Networks,
+    frames: list[Frame],
+    online: OnlineConfig,
+    name: str,
+    catch_up: int = 0,
+    split_cpus: bool = False,
+    predictor_backend: str = "torch",
 ) -> dict:
     settings = LearnerSettings(
         online=online, publish_every=1, num_threads=1, sequence_name=name, catch_up=catch_up
     )
-    odometry = RealtimeOdometry(_copy(nets), RealtimeConfig(learner=settings)).start()
+    config = RealtimeConfig(
+        learner=settings,
+        split_cpus=split_cpus,
+        predictor_backend=predictor_backend,  # type: ignore[arg-type]
+    )
+    odometry = RealtimeOdometry(_copy(nets), config).start()
     try:
         result = play(odometry, frames, rate_hz=RATE_HZ)
     finally:
@@ -184,6 +201,8 @@ def asynchronous(
         "triplets": metrics["learner_triplets"],
         "learner_seconds_per_step": None if per_step is None else round(per_step, 3),
         "learner_seconds_per_frame": round(sum(steps) / len(frames), 3),
+        "predictor_backend": None if odometry.predictor is None else odometry.predictor.backend,
+        "cpu_split": odometry.cpu_split,
     }
 
 
@@ -291,6 +310,26 @@ def main() -> int:
         metavar="MU",
         help="run each setting also with --gyro loss at this weight (module docstring)",
     )
+    parser.add_argument(
+        "--split-cpus",
+        choices=["on", "off"],
+        default="off",
+        help="the asynchronous runs' CPU split (default off: as the sweep of c04e2b2 ran; "
+        "covio run --async's default is on)",
+    )
+    parser.add_argument(
+        "--predictor-backend",
+        default="torch",
+        choices=["torch", "onnxruntime", "onnxruntime-int8", "auto"],
+        help="the asynchronous runs' predictor backend (default torch: as the sweep ran; "
+        "covio run --async's default is auto)",
+    )
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="asynchronous runs per setting and drive (rows '<setting> (run k)' after the first)",
+    )
     args = parser.parse_args()
     from covio.models.checkpoint import load_checkpoint
 
@@ -328,14 +367,29 @@ def main() -> int:
                 loss = LossConfig(rotation_weight=float(values.pop("rotation_weight")))
                 values["loss"] = loss
             online = dataclasses.replace(OnlineConfig(), **values)
-            results[name][setting] = asynchronous(nets, frames, online, name, catch_up)
-            print(name, setting, results[name][setting], flush=True)
+            for repeat in range(args.repeats):
+                row = setting if repeat == 0 else f"{setting} (run {repeat + 1})"
+                results[name][row] = asynchronous(
+                    nets,
+                    frames,
+                    online,
+                    name,
+                    catch_up,
+                    split_cpus=args.split_cpus == "on",
+                    predictor_backend=args.predictor_backend,
+                )
+                print(name, row, results[name][row], flush=True)
     out = {
         "what": "asynchronous CoVIO at 10 Hz per setting and drive (one run each), against "
         "only-source and synchronous CoVIO (c=5, b=3, 2 threads, no time limit)",
         "lengths_m": list(LENGTHS_M),
         "kitti_inertial": "--gyro-from-poses" if gyro else "--speed-from-poses",
         "settings": settings,
+        "asynchronous": {
+            "split_cpus": args.split_cpus == "on",
+            "predictor_backend": args.predictor_backend,
+            "repeats": args.repeats,
+        },
         "results": results,
         "provenance": provenance(args.checkpoint),
     }
