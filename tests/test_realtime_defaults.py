@@ -71,6 +71,12 @@ def test_the_real_time_precision_is_bf16_only_on_amx_cpus_where_the_check_held()
         "cpu", amx_bf16=True, accuracy_holds=True, predictor_backend="onnxruntime"
     )
     assert precision == "fp32" and "ONNX Runtime" in why
+    precision, why = realtime_precision(
+        "cpu", amx_bf16=True, accuracy_holds=True, predictor_backend="onnxruntime-int8"
+    )
+    assert precision == "fp32" and "onnxruntime-int8" in why
+    # auto (the CLI's default) leaves bf16 to the AMX CPU: the predictor then runs PyTorch
+    assert realtime_precision("cpu", True, True, predictor_backend="auto")[0] == "bf16"
 
 
 def test_the_cli_fills_the_precision_from_the_cpu_for_the_real_time_settings_only(
