@@ -142,15 +142,22 @@ def test_a_fresh_export_that_does_not_match_pytorch_is_refused(
         pose_encoder.OnnxPoseEncoder(_nets(0).pose_encoder, H, W)
 
 
+# The tiny random networks' int8 error on the held-out pair: 0.04-0.06 for seeds 1-4, 0.13 for
+# seed 0 (the shipped model: 0.03); seed 2 leaves the load check (0.15) a wide margin.
+INT8_SEED = 2
+
+
 @pytest.fixture(scope="module")
 def int8_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """``<cache>/onnx``, holding the int8 graph of ``_nets(0)``'s encoder (quantised once for
-    the module: the export and the calibration take seconds)."""
+    """``<cache>/onnx``, holding the int8 graph of ``_nets(INT8_SEED)``'s encoder (quantised
+    once for the module: the export and the calibration take seconds)."""
     pytest.importorskip("onnx")
     from covio.export.pose_encoder import OnnxPoseEncoder
 
     folder = tmp_path_factory.mktemp("int8-cache") / "onnx"
-    encoder = OnnxPoseEncoder(_nets(0).pose_encoder, H, W, threads=1, cache=folder, int8=True)
+    encoder = OnnxPoseEncoder(
+        _nets(INT8_SEED).pose_encoder, H, W, threads=1, cache=folder, int8=True
+    )
     assert encoder.exported and encoder.path.name.endswith("-int8-synth1.onnx")
     return folder
 
@@ -160,7 +167,7 @@ def test_the_int8_graph_is_quantised_and_close_to_pytorch(int8_cache: Path) -> N
 
     from covio.export.pose_encoder import INT8_TOLERANCE, OnnxPoseEncoder
 
-    nets = _nets(0)
+    nets = _nets(INT8_SEED)
     encoder = OnnxPoseEncoder(nets.pose_encoder, H, W, threads=1, cache=int8_cache, int8=True)
     assert not encoder.exported  # the module's file, found by the weights' key
     names = sorted(p.name for p in int8_cache.iterdir())
@@ -186,7 +193,7 @@ def test_the_int8_predictor_stays_near_pytorchs_poses(
     int8_cache: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     monkeypatch.setenv("COVIO_CACHE_DIR", str(int8_cache.parent))
-    nets = _nets(0)
+    nets = _nets(INT8_SEED)
     int8 = Predictor(_copy(nets), min_distance_m=0.0, backend="onnxruntime-int8", threads=1)
     plain = Predictor(_copy(nets), min_distance_m=0.0, backend="torch")
     assert int8.backend == "onnxruntime-int8" and int8.onnx_encoder is not None
@@ -210,7 +217,7 @@ def test_an_int8_graph_that_fails_its_check_is_refused(
     shutil.copytree(int8_cache, folder)
     # the cached file fails, is quantised again, and the fresh one fails too: an error
     with pytest.raises(OnnxExportError, match="int8 features differ from PyTorch's"):
-        pose_encoder.OnnxPoseEncoder(_nets(0).pose_encoder, H, W, cache=folder, int8=True)
+        pose_encoder.OnnxPoseEncoder(_nets(INT8_SEED).pose_encoder, H, W, cache=folder, int8=True)
 
 
 def test_backend_choices_and_errors(monkeypatch: pytest.MonkeyPatch) -> None:
