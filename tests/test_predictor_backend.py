@@ -276,3 +276,26 @@ def test_the_cli_offers_the_predictors_backends() -> None:
         assert args.predictor_backend == backend
     with pytest.raises(SystemExit):
         parser.parse_args(["run", "--predictor-backend", "tensorrt", *common])
+
+
+def test_the_cli_says_when_it_exports_the_encoder(
+    capsys: pytest.CaptureFixture[str], private_cache: Path
+) -> None:
+    from covio.cli import show_export_progress
+    from covio.export.pose_encoder import OnnxPoseEncoder
+
+    import logging
+
+    logger = logging.getLogger("covio.export")
+    before = list(logger.handlers)
+    try:
+        show_export_progress("covio run")
+        show_export_progress("covio run")  # once per process, not twice
+        OnnxPoseEncoder(_nets(0).pose_encoder, H, W, threads=1)
+        err = capsys.readouterr().err
+        assert err.count("covio run: exporting PoseNet's encoder to ") == 1
+        assert "(once for these weights)" in err
+        OnnxPoseEncoder(_nets(0).pose_encoder, H, W, threads=1)  # cached: nothing said
+        assert "exporting" not in capsys.readouterr().err
+    finally:
+        logger.handlers[:] = before

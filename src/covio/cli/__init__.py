@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import os
 import sys
 from collections.abc import Sequence
@@ -133,6 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         tune_allocator()  # the commands' processes keep freed tensor memory (see covio.accel)
     debug = os.environ.get("COVIO_TRACEBACK", "") not in ("", "0")
+    show_export_progress(name)
     try:
         status = int(args.func(args) or 0)
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's exit
@@ -151,6 +153,29 @@ def main(argv: Sequence[str] | None = None) -> int:
             message = str(exc).strip() or type(exc).__name__
         print(f"{name}: error: {' '.join(message.split())}", file=sys.stderr)
         return 2 if isinstance(exc, OptionError) else 1
+
+
+class _Stderr(logging.Handler):
+    """``PREFIX: message`` on whatever ``sys.stderr`` is when a record comes."""
+
+    def __init__(self, prefix: str) -> None:
+        super().__init__(logging.INFO)
+        self.prefix = prefix
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"{self.prefix}: {record.getMessage()}", file=sys.stderr)
+
+
+def show_export_progress(prefix: str) -> None:
+    """Let ``covio.export``'s INFO lines through to stderr: a command that exports or quantises
+    PoseNet's encoder for ONNX Runtime (``--predictor-backend auto``, the default of ``covio run
+    --async`` and ``covio ros2 node``) says so, instead of pausing silently for the 15–20 s of a
+    first export."""
+    logger = logging.getLogger("covio.export")
+    for handler in [h for h in logger.handlers if isinstance(h, _Stderr)]:
+        logger.removeHandler(handler)  # one per process: the last command's prefix
+    logger.addHandler(_Stderr(prefix))
+    logger.setLevel(logging.INFO)
 
 
 if __name__ == "__main__":
