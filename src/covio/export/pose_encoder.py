@@ -38,6 +38,7 @@ import logging
 import tempfile
 import time
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -93,15 +94,17 @@ def encoder_key(encoder: nn.Module, height: int, width: int) -> str:
     return digest.hexdigest()
 
 
-def calibration_pairs(height: int, width: int, seed: int = 0) -> list[np.ndarray]:
+def calibration_pairs(
+    height: int, width: int, seed: int = 0, domains: Sequence[str] | None = None
+) -> list[np.ndarray]:
     """The int8 graph's calibration pairs: ``(1, 6, H, W)`` float32 in ``[0, 1]``, three from
-    each built-in synthetic domain (:func:`covio.synth.list_domains`, drive seed ``seed``,
-    frames 0–3, 3–6, 6–9 of a 10-frame drive: about 1 m apart at city speed); seed 1 gives the
-    held-out pairs of the load check."""
+    each built-in synthetic domain (:func:`covio.synth.list_domains`, or ``domains``; drive
+    seed ``seed``, frames 0–3, 3–6, 6–9 of a 10-frame drive: about 1 m apart at city speed);
+    seed 1 gives the held-out pairs of the load check."""
     from covio.synth import SyntheticSequence, list_domains
 
     pairs = []
-    for domain in list_domains():
+    for domain in list_domains() if domains is None else domains:
         sequence = SyntheticSequence(domain, frames=10, height=height, width=width, seed=seed)
         images = [np.asarray(sequence[i].image, dtype=np.float32) / 255.0 for i in (0, 3, 6, 9)]
         for a, b in itertools.pairwise(images):
@@ -294,7 +297,11 @@ class OnnxPoseEncoder:
         """The load check (module docstring); sets :attr:`relative_error`, returns the largest
         absolute difference."""
         if self.int8:
-            pair = torch.from_numpy(calibration_pairs(self.height, self.width, seed=1)[0])
+            from covio.synth import list_domains
+
+            # the held-out pair: the first domain's seed-1 drive only, not all five rendered
+            first = calibration_pairs(self.height, self.width, 1, list_domains()[:1])[0]
+            pair = torch.from_numpy(first)
         else:
             generator = torch.Generator().manual_seed(0)
             pair = torch.rand(1, 6, self.height, self.width, generator=generator)
