@@ -7,6 +7,7 @@ import argparse
 import pytest
 
 from covio.cli import pretrain as pretrain_cli
+from covio.errors import OptionError
 from covio.models.checkpoint import load_checkpoint
 from covio.synth import SyntheticSequence
 from covio.synth.export import write_synthetic
@@ -107,3 +108,14 @@ def test_drives_cycle_over_the_seeds_of_every_domain() -> None:
     pretrain_cli.register(parser.add_subparsers())
     args = parser.parse_args(["pretrain", "--out", "x", "--drives", "city", "u_turn"])
     assert args.drives == ["city", "u_turn"]
+    assert pretrain_cli.pretrain_config(args).loss.velocity_weight == 0.05  # the paper's λ
+
+
+def test_velocity_weight_option_sets_lambda_and_refuses_a_negative_one() -> None:
+    parser = argparse.ArgumentParser()
+    pretrain_cli.register(parser.add_subparsers())
+    base = ["pretrain", "--out", "x", "--gyro", "loss"]
+    config = pretrain_cli.pretrain_config(parser.parse_args([*base, "--velocity-weight", "0.5"]))
+    assert config.loss.velocity_weight == 0.5 and config.loss.rotation_weight == 1.0
+    with pytest.raises(OptionError, match="velocity_weight"):
+        pretrain_cli.pretrain_config(parser.parse_args([*base, "--velocity-weight", "-1"]))

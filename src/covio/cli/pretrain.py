@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+from typing import TYPE_CHECKING
 
 from covio.cli.commands import add_command_parser
 from covio.cli.options import (
@@ -22,6 +23,9 @@ from covio.cli.options import (
     resolve_device_option,
     source_options,
 )
+
+if TYPE_CHECKING:
+    from covio.pretrain import PretrainConfig
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -181,6 +185,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"μ, the rotation term's weight per radian with --gyro loss (default "
         f"{DEFAULT_GYRO_LOSS_WEIGHT})",
     )
+    parser.add_argument(
+        "--velocity-weight",
+        type=float,
+        default=d.loss.velocity_weight,
+        metavar="LAMBDA",
+        help=f"λ, the velocity term's weight per metre (default {d.loss.velocity_weight}, the "
+        "paper's; also the weight of --still-pairs' term; the PoseNet warm-up is unweighted)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     add_trust_state_option(parser, "training")
@@ -231,11 +243,11 @@ def _optional_float(text: str) -> float | None:
     return None if text.lower() == "none" else float(text)
 
 
-def run(args: argparse.Namespace) -> int:
+def pretrain_config(args: argparse.Namespace) -> PretrainConfig:
+    """The run's :class:`covio.pretrain.PretrainConfig` from the parsed options (checked)."""
     from covio.losses import LossConfig
-    from covio.pretrain import PretrainConfig, pretrain
+    from covio.pretrain import PretrainConfig
 
-    device = resolve_device_option(args)
     with option_values():  # the configuration checks its values (and the model's)
         config = PretrainConfig(
             domains=tuple(args.domains),
@@ -258,7 +270,10 @@ def run(args: argparse.Namespace) -> int:
             precision=args.precision,
             compile_loss=args.compile_loss,
             native_loss=not args.no_native_loss,
-            loss=LossConfig(rotation_weight=args.gyro_loss_weight if args.gyro == "loss" else 0.0),
+            loss=LossConfig(
+                velocity_weight=args.velocity_weight,
+                rotation_weight=args.gyro_loss_weight if args.gyro == "loss" else 0.0,
+            ),
             randomisation=None if args.randomisation == "none" else args.randomisation,
             init_from=args.init_from,
             strides=tuple(args.strides),
@@ -269,6 +284,14 @@ def run(args: argparse.Namespace) -> int:
             balance_strength=args.balance_strength,
         )
         config.model_config()
+    return config
+
+
+def run(args: argparse.Namespace) -> int:
+    from covio.pretrain import PretrainConfig, pretrain
+
+    device = resolve_device_option(args)
+    config = pretrain_config(args)
     if args.resume and (args.out / "config.json").exists():
         stored = PretrainConfig.from_dict(json.loads((args.out / "config.json").read_text()))
         # the stored run's settings, with this command's epochs and loss kernels
