@@ -300,6 +300,8 @@ def test_the_real_time_paths_refuse_the_baselines_and_a_gyro_they_do_not_have(
     assert "--generalizer-rate" in err and "synchronous" in err
     err = usage_error(capsys, ["ros2", "node", "--generalizer-rate", "0.001"])
     assert "--generalizer-rate" in err and "synchronous" in err
+    err = usage_error(capsys, ["ros2", "node", "--generalizer-mean"])
+    assert "--generalizer-mean" in err and "synchronous" in err
     err = usage_error(capsys, ["ros2", "node", "--mode", "speed-only"])
     assert "baselines" in err
     for gyro in ("loss", "loss+rotation"):

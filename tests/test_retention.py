@@ -17,7 +17,7 @@ import torch
 from covio.cli import build_parser
 from covio.cli.options import learner_config
 from covio.models.bundle import ModelConfig, Networks
-from covio.online import Learner, OnlineConfig
+from covio.online import Learner, LearnerStateError, OnlineConfig
 from covio.replay import ReplayConfig
 from covio.synth import SyntheticSequence
 
@@ -381,6 +381,87 @@ def test_the_asynchronous_learner_refuses_the_generalizer() -> None:
         LearnerSettings(online=OnlineConfig(generalizer_rate=1e-3))
     # Without learning it is ignored, as everywhere.
     LearnerSettings(online=OnlineConfig(adapt=False, generalizer_rate=1e-3))
+
+
+# ------------------------------------------------------------ the deployments' mean
+MEAN = OnlineConfig(update_cycles=2, generalizer_mean=True, replay=ReplayConfig(threshold=1.01))
+
+
+def test_the_mean_generalizer_is_the_average_of_each_deployments_final_weights(
+    networks, frames
+) -> None:
+    # By hand: record each deployment's final fast weights; the mean handed on after the k-th
+    # is their plain average (each deployment weighing the same however many updates it made).
+    learner = Learner(copy.deepcopy(networks), MEAN)
+    paper = Learner(copy.deepcopy(networks), dataclasses.replace(MEAN, generalizer_mean=False))
+    finals = []
+    for k, part in enumerate((frames[:5], frames[2:], frames[:4])):
+        learner.begin_sequence(f"drive{k}")
+        paper.begin_sequence(f"drive{k}")
+        for i, frame in enumerate(part):
+            a, b = learner.step(frame, i), paper.step(frame, i)
+            if k == 0:  # the first deployment is the paper learner's, pose for pose
+                assert (a.pose == b.pose).all()
+        finals.append(_learning(learner))
+        learner.consolidate()
+        learner.consolidate()  # a second hand-on without updates takes nothing in again
+        assert learner.generalizer_folds == k + 1
+        for j, (p, g) in enumerate(zip(_learning(learner), learner.generalizer, strict=True)):
+            want = sum(f[j] for f in finals) / len(finals)
+            torch.testing.assert_close(p, want, rtol=1e-5, atol=1e-7)
+            assert torch.equal(p, g)
+    # The second and third deployments started from the mean, so they left the paper's path.
+    assert any(not torch.equal(a, b) for a, b in zip(finals[1], _learning(paper), strict=True))
+
+
+def test_a_loaded_mean_continues_and_a_frozen_load_hands_on_the_mean(
+    networks, frames, tmp_path
+) -> None:
+    learner = _stepped(networks, MEAN, frames[:5], "first")
+    first, first_updates = _learning(learner), learner.updates
+    learner.begin_sequence("second")  # takes the first in
+    for i, frame in enumerate(frames[2:]):
+        learner.step(frame, i)
+    learner.save(tmp_path / "state")  # the second deployment made updates, not yet taken in
+    state = torch.load(tmp_path / "state" / "learner.pt", weights_only=True)
+    assert (state["generalizer_folds"], state["generalizer_folded_at"]) == (1, first_updates)
+    assert state["updates"] > first_updates
+    second = _learning(learner)
+    resumed = Learner.load(tmp_path / "state", copy.deepcopy(networks))
+    assert (resumed.generalizer_folds, resumed.generalizer_folded_at) == (1, first_updates)
+    learner.consolidate()
+    resumed.consolidate()
+    pairs = zip(_learning(learner), _learning(resumed), strict=True)
+    assert all(torch.equal(a, b) for a, b in pairs)
+    frozen = Learner.load(
+        tmp_path / "state", copy.deepcopy(networks), config=dataclasses.replace(MEAN, adapt=False)
+    )
+    for p, a, b in zip(_learning(frozen), first, second, strict=True):
+        torch.testing.assert_close(p, (a + b) / 2, rtol=1e-5, atol=1e-7)
+    for key, bad, says in (
+        ("generalizer_folds", -1, "integer >= 0"),
+        ("generalizer_folded_at", 2.5, "integer >= 0"),
+        ("generalizer_folded_at", 99, f"after the state's {state['updates']} updates"),
+    ):
+        with pytest.raises(LearnerStateError, match=f"{key}: .*{says}"):
+            Learner(copy.deepcopy(networks), MEAN).load_state_dict({**state, key: bad})
+
+
+def test_the_mean_and_the_rate_are_two_generalizers() -> None:
+    with pytest.raises(ValueError, match="choose one"):
+        OnlineConfig(generalizer_mean=True, generalizer_rate=1e-3)
+    with pytest.raises(ValueError, match="must be a bool"):
+        OnlineConfig(generalizer_mean=1)  # type: ignore[arg-type]
+    assert OnlineConfig.from_dict(MEAN.to_dict()) == MEAN
+    assert Learner(Networks(ModelConfig(height=H, width=W, backbone="tiny")), MEAN).generalizer
+    argv = ["adapt", "synth:sunny_city", "--checkpoint", "shipped", "--out", "x"]
+    assert not learner_config(build_parser().parse_args(argv)).generalizer_mean
+    args = build_parser().parse_args([*argv, "--generalizer-mean"])
+    assert learner_config(args).generalizer_mean
+    from covio.realtime.learner import LearnerSettings
+
+    with pytest.raises(ValueError, match="--generalizer-mean"):
+        LearnerSettings(online=MEAN)
 
 
 def test_the_cli_passes_the_generalizer_rate() -> None:

@@ -755,6 +755,14 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         "(synchronous learner only, not --async or ros2 node; default 0: the paper's)",
     )
     g.add_argument(
+        "--generalizer-mean",
+        action="store_true",
+        help="the other generalizer (instead of --generalizer-rate): the mean of every "
+        "sequence's final decoder weights, each sequence weighing the same however long "
+        "(mean-IMM); each new sequence starts from it, frozen evaluations and the weights/ a "
+        "run writes are it (synchronous learner only; default off: the paper's)",
+    )
+    g.add_argument(
         "--frozen-depth-stages",
         type=int,
         default=None,
@@ -934,6 +942,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             train_width=args.train_width,
             source_decay=args.source_decay,
             generalizer_rate=args.generalizer_rate,
+            generalizer_mean=args.generalizer_mean,
             current_weight=args.current_weight,
             frozen_depth_stages=_or(args.frozen_depth_stages, d.frozen_depth_stages),
             pose_length=args.pose_length,

@@ -108,6 +108,18 @@ class OnlineConfig:
             Synchronous only (the asynchronous learner's settings refuse it: it hands its fast
             weights to the predictor); ignored with ``adapt=False`` (a frozen learner has no
             generalizer). ``0`` (default): the paper's learner.
+        generalizer_mean: beyond the paper, the other generalizer (instead of
+            ``generalizer_rate``'s average over updates): the mean of every deployment's final
+            fast weights, each deployment weighing the same however long it was (mean-IMM, Lee
+            et al., NeurIPS 2017, which merges the networks of sequential tasks by averaging
+            them). It takes in a deployment when the deployment hands on (the first
+            :meth:`Learner.consolidate` after it made updates: the next
+            :meth:`Learner.begin_sequence`, the end of :func:`covio.runs.run_learner_on`, the
+            ``weights/`` of :class:`covio.runs.AdaptRun`); the first deployment's mean is its
+            own final weights (the source model is not one of the deployments), the second
+            starts from it and hands on the average of the two, and so on. The rest as with
+            ``generalizer_rate``: the fast weights learn and give the poses as in the paper,
+            synchronous only, ignored with ``adapt=False``. ``False`` (default): the paper's.
         current_weight: beyond the paper: the current triplet's share of the batch's loss, the
             other rows (replay samples, and the asynchronous learner's caught-up triplets)
             sharing the rest equally (``0.5`` with ``b = 3``: the current triplet 1/2, each
@@ -153,6 +165,7 @@ class OnlineConfig:
     train_width: int | None = None
     source_decay: float = 0.0
     generalizer_rate: float = 0.0
+    generalizer_mean: bool = False
     current_weight: float | None = None
     frozen_depth_stages: int = 0
     pose_length: PoseLength = "posenet"
@@ -172,6 +185,12 @@ class OnlineConfig:
         if isinstance(rate, bool) or not isinstance(rate, (int, float)) or not 0.0 <= rate < 1.0:
             raise ValueError(f"generalizer_rate must be in [0, 1), got {rate!r}")
         object.__setattr__(self, "generalizer_rate", float(rate))
+        if not isinstance(self.generalizer_mean, bool):
+            raise ValueError(f"generalizer_mean must be a bool, got {self.generalizer_mean!r}")
+        if self.generalizer_mean and rate > 0:
+            raise ValueError(
+                "generalizer_mean and generalizer_rate > 0 are two generalizers: choose one"
+            )
         if self.baseline is not None and self.baseline not in BASELINES:
             raise ValueError(
                 f"baseline: expected one of {BASELINES} or None, got {self.baseline!r}"
@@ -235,6 +254,12 @@ class OnlineConfig:
     def uses_gyro(self) -> bool:
         """Whether the learner integrates the gyro (the ``imu`` baseline, any ``gyro`` use)."""
         return self.baseline == "imu" or self.gyro != "off"
+
+    @property
+    def has_generalizer(self) -> bool:
+        """Whether a learning learner keeps a generalizer (``generalizer_rate > 0`` or
+        ``generalizer_mean``)."""
+        return self.generalizer_rate > 0 or self.generalizer_mean
 
     @property
     def uses_replay(self) -> bool:

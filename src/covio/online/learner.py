@@ -80,7 +80,7 @@ class Learner:
             ``"cpu"``, ``"cuda"``, ``"cuda:N"`` or a :class:`torch.device`.
 
     Call :meth:`begin_sequence` at the start of every deployment (the weights, optimiser and
-    buffer carry over — with a generalizer, ``config.generalizer_rate``, the weights are the
+    buffer carry over — with a generalizer (``config.has_generalizer``) the weights are the
     generalizer's — the gate and trajectory restart), then :meth:`step` for every frame in
     order.
     """
@@ -112,14 +112,18 @@ class Learner:
         self.anchors = (
             [p.detach().clone() for p in self.parameters] if config.source_decay > 0 else None
         )
-        # ``generalizer_rate``: the slow generalizer's copy of the learning weights; only a
-        # learner that adapts has one (a frozen learner sharing the networks must never hand
-        # on a copy of its own, stale, weights).
+        # ``generalizer_rate`` / ``generalizer_mean``: the slow generalizer's copy of the
+        # learning weights; only a learner that adapts has one (a frozen learner sharing the
+        # networks must never hand on a copy of its own, stale, weights). With the mean: the
+        # mean of the ``generalizer_folds`` deployments taken in so far, the last taken in at
+        # update ``generalizer_folded_at``.
         self.generalizer = (
             [p.detach().clone() for p in self.parameters]
-            if config.generalizer_rate > 0 and config.adapt
+            if config.has_generalizer and config.adapt
             else None
         )
+        self.generalizer_folds = 0
+        self.generalizer_folded_at = 0
         self.optimizer = torch.optim.Adam(self.parameters, lr=config.learning_rate)
         self.scaler = grad_scaler(config.precision, self.device)
         self.buffer = buffer if buffer is not None else config.make_buffer()
@@ -148,13 +152,20 @@ class Learner:
         self._T_world_cam = np.eye(4)
 
     def consolidate(self) -> None:
-        """With a generalizer (``config.generalizer_rate > 0``): the fast learning weights take
-        the generalizer's, what a deployment hands on (the optimiser's moments stay); call it
-        before the networks are used frozen. Without one: nothing."""
+        """With a generalizer (``config.generalizer_rate > 0`` or ``generalizer_mean``): the
+        fast learning weights take the generalizer's, what a deployment hands on (the
+        optimiser's moments stay); call it before the networks are used frozen. With the
+        mean, a deployment that made updates since the last hand-on is first taken into it
+        (its fast weights weighing ``1 / deployments``). Without one: nothing."""
         if self.generalizer is None:
             return
+        params = cast(list[Tensor], self.parameters)
         with torch.no_grad():
-            torch._foreach_copy_(cast(list[Tensor], self.parameters), self.generalizer)
+            if self.config.generalizer_mean and self.updates > self.generalizer_folded_at:
+                self.generalizer_folds += 1
+                torch._foreach_lerp_(self.generalizer, params, 1.0 / self.generalizer_folds)
+                self.generalizer_folded_at = self.updates
+            torch._foreach_copy_(params, self.generalizer)
 
     @property
     def T_world_cam(self) -> np.ndarray:

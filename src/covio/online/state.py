@@ -68,6 +68,8 @@ class LearnerFields(Protocol):
     _T_world_cam: np.ndarray
     _last_estimate: np.ndarray | None
     generalizer: list[torch.Tensor] | None
+    generalizer_folds: int
+    generalizer_folded_at: int
     parameters: list[torch.nn.Parameter]
 
 
@@ -175,6 +177,10 @@ def learner_state(learner: LearnerFields) -> dict[str, Any]:
             "generalizer": None
             if learner.generalizer is None
             else [t.detach().clone() for t in learner.generalizer],
+            # ``generalizer_mean``: how many deployments the mean holds, and the update count
+            # when the last was taken in (absent from states written before it existed: 0, 0).
+            "generalizer_folds": learner.generalizer_folds,
+            "generalizer_folded_at": learner.generalizer_folded_at,
         },
         "",
     )
@@ -192,6 +198,7 @@ def restore_learner(
             f"learner state version {version!r}: this covio reads versions up to {STATE_VERSION}"
         )
     generalizer = _checked_generalizer(learner, state.get("generalizer"))  # before any change
+    folds, folded_at = _checked_folds(state)
     learner.nets.depth_decoder.load_state_dict(state["depth_decoder"])
     learner.nets.pose_decoder.load_state_dict(state["pose_decoder"])
     learner.optimizer.load_state_dict(state["optimizer"])
@@ -228,7 +235,28 @@ def restore_learner(
         learner.rotations.load_state(_numpy(state["rotations"]))
     if state.get("last_estimate") is not None:
         learner._last_estimate = np.asarray(_numpy(state["last_estimate"]), dtype=np.float64)
-    _restore_generalizer(learner, generalizer)
+    learner.generalizer_folds, learner.generalizer_folded_at = folds, folded_at
+    pending = None  # a frozen learner of a mean whose last deployment is not yet taken in
+    if bool(state.get("config", {}).get("generalizer_mean")) and learner.updates > folded_at:
+        pending = 1.0 / (folds + 1)
+    _restore_generalizer(learner, generalizer, pending)
+
+
+def _checked_folds(state: dict[str, Any]) -> tuple[int, int]:
+    """The state's ``generalizer_folds`` and ``generalizer_folded_at`` (0, 0 where absent),
+    checked: integers ``>= 0``, the second at most the state's ``updates``."""
+    values = []
+    for key in ("generalizer_folds", "generalizer_folded_at"):
+        value = state.get(key, 0)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise LearnerStateError(f"{key}: expected an integer >= 0, got {value!r}")
+        values.append(value)
+    updates = state.get("updates")
+    if isinstance(updates, int) and values[1] > updates:
+        raise LearnerStateError(
+            f"generalizer_folded_at: {values[1]} is after the state's {updates} updates"
+        )
+    return values[0], values[1]
 
 
 def _checked_generalizer(learner: LearnerFields, saved: Any) -> list[Any] | None:
@@ -258,11 +286,14 @@ def _checked_generalizer(learner: LearnerFields, saved: Any) -> list[Any] | None
     return list(saved)
 
 
-def _restore_generalizer(learner: LearnerFields, saved: list[Any] | None) -> None:
+def _restore_generalizer(
+    learner: LearnerFields, saved: list[Any] | None, pending: float | None = None
+) -> None:
     """Put a checked generalizer where it belongs: into the learner's generalizer; a state
     without one starts it at the restored fast weights. A learner that does not adapt has no
     generalizer: it takes the saved generalizer's weights into its networks (the model the
-    deployment hands on, what frozen evaluations use)."""
+    deployment hands on, what frozen evaluations use); ``pending``: the weight of the
+    restored fast weights in that hand-on (a mean's deployment not yet taken in)."""
     target = learner.generalizer
     if target is None:
         if saved is None or learner.config.adapt:
@@ -270,9 +301,16 @@ def _restore_generalizer(learner: LearnerFields, saved: list[Any] | None) -> Non
         target = [p.data for p in learner.parameters]
     elif saved is None:
         saved = [p.detach() for p in learner.parameters]
+        pending = None
+    else:
+        pending = None  # a learning learner takes the deployment in at its own hand-on
     with torch.no_grad():
         for t, value in zip(target, saved, strict=True):
-            t.copy_(torch.as_tensor(_numpy(value)).to(t.device, t.dtype))
+            mean = torch.as_tensor(_numpy(value)).to(t.device, t.dtype)
+            if pending is None:
+                t.copy_(mean)
+            else:  # t holds the restored fast weights
+                t.copy_(torch.lerp(mean, t, pending))
 
 
 # ---------------------------------------------------------------------- files

@@ -76,11 +76,17 @@ def check_catch_up(value: object) -> None:
 
 def check_no_generalizer(online: OnlineConfig) -> None:
     """The asynchronous learner (``covio run --async``, the ROS 2 node) has no slow generalizer
-    (:attr:`OnlineConfig.generalizer_rate`): it hands its fast weights to the predictor. A
-    :class:`ValueError` naming the option where a learning ``online`` asks for one."""
-    if online.adapt and online.generalizer_rate > 0:
+    (:attr:`OnlineConfig.generalizer_rate`, :attr:`OnlineConfig.generalizer_mean`): it hands
+    its fast weights to the predictor. A :class:`ValueError` naming the option where a learning
+    ``online`` asks for one."""
+    if online.adapt and online.has_generalizer:
+        option = (
+            "--generalizer-mean (generalizer_mean)"
+            if online.generalizer_mean
+            else "--generalizer-rate (generalizer_rate)"
+        )
         raise ValueError(
-            "--generalizer-rate (generalizer_rate): the slow generalizer is the synchronous "
+            f"{option}: the slow generalizer is the synchronous "
             "learner's (covio adapt, covio run without --async); the asynchronous learner hands "
             "its fast weights to the predictor: drop the option"
         )
