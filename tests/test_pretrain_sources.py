@@ -111,11 +111,16 @@ def test_drives_cycle_over_the_seeds_of_every_domain() -> None:
     assert pretrain_cli.pretrain_config(args).loss.velocity_weight == 0.05  # the paper's λ
 
 
-def test_velocity_weight_option_sets_lambda_and_refuses_a_negative_one() -> None:
+def test_velocity_weight_and_keyframe_distance_options() -> None:
     parser = argparse.ArgumentParser()
     pretrain_cli.register(parser.add_subparsers())
     base = ["pretrain", "--out", "x", "--gyro", "loss"]
     config = pretrain_cli.pretrain_config(parser.parse_args([*base, "--velocity-weight", "0.5"]))
     assert config.loss.velocity_weight == 0.5 and config.loss.rotation_weight == 1.0
+    assert config.min_distance_m == 0.2  # the paper's keyframe distance
+    args = parser.parse_args([*base, "--min-distance-m", "0.05"])
+    assert pretrain_cli.pretrain_config(args).min_distance_m == 0.05
+    with pytest.raises(OptionError, match="min_distance_m"):
+        pretrain_cli.pretrain_config(parser.parse_args([*base, "--min-distance-m", "-0.1"]))
     with pytest.raises(OptionError, match="velocity_weight"):
         pretrain_cli.pretrain_config(parser.parse_args([*base, "--velocity-weight", "-1"]))

@@ -146,6 +146,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "same backbone and scales, any resolution): a fine-tuning stage",
     )
     parser.add_argument(
+        "--min-distance-m",
+        type=float,
+        default=d.min_distance_m,
+        metavar="M",
+        help=f"the keyframe distance: frames closer than this by the IMU to the last kept one "
+        f"are skipped when forming triplets (default {d.min_distance_m}, the paper's; lower "
+        "shows PoseNet the creeping pairs between standing still and it)",
+    )
+    parser.add_argument(
         "--strides",
         type=int,
         nargs="+",
@@ -261,6 +270,7 @@ def pretrain_config(args: argparse.Namespace) -> PretrainConfig:
             learning_rate=args.lr,
             lr_step_epochs=args.lr_step,
             max_steps_per_epoch=args.max_steps_per_epoch,
+            min_distance_m=args.min_distance_m,
             flip_probability=args.flip,
             jitter_probability=args.jitter,
             imagenet_weights=args.imagenet_weights,

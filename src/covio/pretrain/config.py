@@ -151,6 +151,9 @@ class PretrainConfig:
 
     def __post_init__(self) -> None:
         check_precision_name(self.precision)
+        d = self.min_distance_m
+        if isinstance(d, bool) or not isinstance(d, (int, float)) or not 0.0 <= d < float("inf"):
+            raise ValueError(f"min_distance_m must be a finite number >= 0, got {d!r}")
         if self.balance not in BALANCES:
             raise ValueError(f"balance: one of {BALANCES}, got {self.balance!r}")
         if not 0.0 <= self.balance_strength <= 1.0:
