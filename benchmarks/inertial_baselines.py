@@ -58,7 +58,12 @@ MODES: dict[str, dict[str, Any]] = {
     "covio + gyro loss": {"gyro": "loss"},
     "no-replay + gyro loss+rotation": {"batch_size": 1, "gyro": "loss+rotation"},
     "covio + gyro loss+rotation": {"gyro": "loss+rotation"},
+    # Diagnostics (not run by default): the current triplet's share of the loss 3/4, the
+    # replay samples 1/8 each (does replay dilute the gyro term? gyro_weight/RULE.md).
+    "covio, current 3/4": {"current_weight": 0.75},
+    "covio + gyro loss, current 3/4": {"gyro": "loss", "current_weight": 0.75},
 }
+DIAGNOSTIC_MODES = ("covio, current 3/4", "covio + gyro loss, current 3/4")
 GYRO_LOSS_WEIGHT = 1.0  # μ per radian: covio's default (covio.cli.options), not tuned here
 
 
@@ -123,7 +128,8 @@ def main() -> int:
     parser.add_argument(
         "--stress-frames", type=int, default=300, help="frames per stress drive (default 300)"
     )
-    parser.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
+    default_modes = [m for m in MODES if m not in DIAGNOSTIC_MODES]
+    parser.add_argument("--modes", nargs="+", choices=list(MODES), default=default_modes)
     parser.add_argument("--drives", nargs="+", default=None, help="only these drives (names)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument(
