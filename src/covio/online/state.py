@@ -295,22 +295,19 @@ def _restore_generalizer(
     deployment hands on, what frozen evaluations use); ``pending``: the weight of the
     restored fast weights in that hand-on (a mean's deployment not yet taken in)."""
     target = learner.generalizer
-    if target is None:
-        if saved is None or learner.config.adapt:
-            return
-        target = [p.data for p in learner.parameters]
-    elif saved is None:
-        saved = [p.detach() for p in learner.parameters]
+    if target is not None:  # a learning learner takes a deployment in at its own hand-on
         pending = None
+        if saved is None:
+            saved = [p.detach() for p in learner.parameters]
+    elif saved is None or learner.config.adapt:
+        return
     else:
-        pending = None  # a learning learner takes the deployment in at its own hand-on
+        target = [p.data for p in learner.parameters]
     with torch.no_grad():
         for t, value in zip(target, saved, strict=True):
             mean = torch.as_tensor(_numpy(value)).to(t.device, t.dtype)
-            if pending is None:
-                t.copy_(mean)
-            else:  # t holds the restored fast weights
-                t.copy_(torch.lerp(mean, t, pending))
+            # ``pending``: t holds the restored fast weights, taken in with that weight
+            t.copy_(mean if pending is None else torch.lerp(mean, t, pending))
 
 
 # ---------------------------------------------------------------------- files
