@@ -180,6 +180,39 @@ def test_velocity_loss_by_hand() -> None:
     torch.testing.assert_close(velocity_loss(t, d), torch.tensor([(1.0 + 0.5) / 2]))
 
 
+def test_relative_velocity_loss_by_hand() -> None:
+    """Per metre of the pair's distance, the floor under distances below it."""
+    t = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 0.3]], [[0.0, 0.0, 0.1], [0.0, 0.0, 0.0]]])
+    d = torch.tensor([[4.0, 0.1], [0.0, -2.0]])  # a still pair; a reversing one (|d| = 2)
+    # |5 − 4| / 4, |0.3 − 0.1| / max(0.1, 0.2); |0.1 − 0| / 0.2, |0 − 2| / 2
+    expected = torch.tensor([(0.25 + 1.0) / 2, (0.5 + 1.0) / 2])
+    torch.testing.assert_close(velocity_loss(t, d, relative_floor_m=0.2), expected)
+    config = dataclasses.replace(LossConfig(), relative_velocity_floor_m=0.2)
+    assert LossConfig.from_dict(dataclasses.asdict(config)) == config
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="relative_velocity_floor_m"):
+            LossConfig(relative_velocity_floor_m=bad)
+
+
+def test_relative_velocity_enters_the_total() -> None:
+    batch, _, _ = planar_triplet(16, 32)
+    config = LossConfig(relative_velocity_floor_m=0.2)
+    outputs = DepthOutputs(scales=(0,))
+    disps, aa, t = random_outputs(batch, outputs.scales)
+    ctx = prepare_loss_context(
+        batch, config, torch.Generator().manual_seed(0), depth_outputs=outputs
+    )
+    relative = self_supervised_loss(batch, disps, aa, t, config, depth_outputs=outputs, context=ctx)
+    paper = self_supervised_loss(
+        batch, disps, aa, t, LossConfig(), depth_outputs=outputs, context=ctx
+    )
+    torch.testing.assert_close(relative.velocity, velocity_loss(t, batch.distances_m, 0.2))
+    assert not torch.allclose(relative.velocity, paper.velocity)  # the pairs are ~0.6 m, not 1
+    torch.testing.assert_close(
+        relative.per_sample - paper.per_sample, 0.05 * (relative.velocity - paper.velocity)
+    )
+
+
 def _double(batch: TripletBatch) -> TripletBatch:
     return dataclasses.replace(
         batch,

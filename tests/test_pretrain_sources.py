@@ -124,3 +124,10 @@ def test_velocity_weight_and_keyframe_distance_options() -> None:
         pretrain_cli.pretrain_config(parser.parse_args([*base, "--min-distance-m", "-0.1"]))
     with pytest.raises(OptionError, match="velocity_weight"):
         pretrain_cli.pretrain_config(parser.parse_args([*base, "--velocity-weight", "-1"]))
+    assert (
+        pretrain_cli.pretrain_config(parser.parse_args(base)).loss.relative_velocity_floor_m is None
+    )
+    args = parser.parse_args([*base, "--relative-velocity-floor-m", "0.2"])
+    assert pretrain_cli.pretrain_config(args).loss.relative_velocity_floor_m == 0.2
+    with pytest.raises(OptionError, match="relative_velocity_floor_m"):
+        pretrain_cli.pretrain_config(parser.parse_args([*base, "--relative-velocity-floor-m", "0"]))

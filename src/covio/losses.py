@@ -83,6 +83,9 @@ class LossConfig:
     Attributes:
         smoothness_weight: γ.
         velocity_weight: λ (0 disables the velocity term).
+        relative_velocity_floor_m: beyond the paper: ``None`` (its default, the paper's error in
+            metres), or the velocity term as the error per metre of each pair's IMU distance,
+            with this floor in metres under the distance (:func:`velocity_loss`).
         rotation_weight: μ, per radian: the gyro rotation term (:func:`rotation_loss`; beyond
             the paper: 0, its default, disables it). Batches need
             :attr:`~covio.batch.TripletBatch.rotations` for it to act.
@@ -95,6 +98,7 @@ class LossConfig:
 
     smoothness_weight: float = 1e-3
     velocity_weight: float = 0.05
+    relative_velocity_floor_m: float | None = None
     rotation_weight: float = 0.0
     automask: bool = True
     tie_noise_std: float = 1e-5
@@ -116,6 +120,14 @@ class LossConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"loss.{name}: expected a finite number >= 0, got {value!r}")
+        floor = self.relative_velocity_floor_m
+        if floor is not None and not (
+            isinstance(floor, int | float) and math.isfinite(floor) and floor > 0
+        ):
+            raise ValueError(
+                f"loss.relative_velocity_floor_m: expected None or a finite number > 0 (metres), "
+                f"got {floor!r}"
+            )
 
 
 def _check(name: str, tensor: Tensor, shape: str, ok: bool) -> None:
@@ -643,19 +655,31 @@ def smoothness_loss(
     raise ValueError(f"mode: expected 'per_image' or 'reference', got {mode!r}")
 
 
-def velocity_loss(translations: Tensor, distances_m: Tensor) -> Tensor:
-    """``| ‖t_pred‖ − d |`` averaged over the pairs.
+def velocity_loss(
+    translations: Tensor, distances_m: Tensor, relative_floor_m: float | None = None
+) -> Tensor:
+    """``| ‖t_pred‖ − d |`` averaged over the pairs (the paper's, metres), or with
+    ``relative_floor_m`` the error per metre of the pair's distance,
+    ``| ‖t_pred‖ − d | / max(d, floor)`` (beyond the paper: a creeping pair read 50 % long costs
+    what a highway pair read 50 % long does, where the paper's error weighs the highway pair's
+    miss ten times more).
 
     Args:
         translations: ``(B, P, 3)`` predicted translations (metres) of the ``P`` pairs.
         distances_m: ``(B, P)`` IMU distances of the same pairs.
+        relative_floor_m: ``None`` (the paper's error in metres), or the distance below which a
+            pair's error is divided by the floor instead of its distance (> 0).
 
     Returns:
         ``(B,)``.
     """
     _check("translations", translations, "(B, P, 3)", translations.ndim == 3)
     _check("distances_m", distances_m, "(B, P)", distances_m.shape == translations.shape[:2])
-    return (translations.norm(dim=-1) - distances_m.abs()).abs().mean(1)
+    distance = distances_m.abs()
+    error = (translations.norm(dim=-1) - distance).abs()
+    if relative_floor_m is not None:
+        error = error / distance.clamp_min(relative_floor_m)
+    return error.mean(1)
 
 
 def rotation_loss(axis_angle: Tensor, rotations: Tensor) -> Tensor:
@@ -925,7 +949,7 @@ def self_supervised_loss(
         per_scale_total.append(per_scale_pr[index] + config.smoothness_weight / 2**s * sm)
 
     per_sample = torch.stack(per_scale_total, 0).sum(0) / n
-    velocity = velocity_loss(translation, batch.distances_m)
+    velocity = velocity_loss(translation, batch.distances_m, config.relative_velocity_floor_m)
     if config.velocity_weight > 0:
         per_sample = per_sample + config.velocity_weight * velocity
     if batch.rotations is not None:

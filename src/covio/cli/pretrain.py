@@ -202,6 +202,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help=f"λ, the velocity term's weight per metre (default {d.loss.velocity_weight}, the "
         "paper's; also the weight of --still-pairs' term; the PoseNet warm-up is unweighted)",
     )
+    parser.add_argument(
+        "--relative-velocity-floor-m",
+        type=float,
+        default=d.loss.relative_velocity_floor_m,
+        metavar="M",
+        help="beyond the paper: the velocity term as the error per metre of each pair's IMU "
+        "distance, |‖t‖ − d| / max(d, M), so that a slow pair's miss weighs as much as a fast "
+        "one's (default off: the paper's error in metres; --still-pairs' term stays in metres)",
+    )
     parser.add_argument("--seed", type=int, default=d.seed)
     parser.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     add_trust_state_option(parser, "training")
@@ -282,6 +291,7 @@ def pretrain_config(args: argparse.Namespace) -> PretrainConfig:
             native_loss=not args.no_native_loss,
             loss=LossConfig(
                 velocity_weight=args.velocity_weight,
+                relative_velocity_floor_m=args.relative_velocity_floor_m,
                 rotation_weight=args.gyro_loss_weight if args.gyro == "loss" else 0.0,
             ),
             randomisation=None if args.randomisation == "none" else args.randomisation,
