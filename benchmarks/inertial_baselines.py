@@ -5,7 +5,9 @@ Runs, from the same source model (the shipped one, or ``--checkpoint``), the thr
 (only-source, no-replay, CoVIO), the PoseNet modes with ``gyro="off"`` (the paper's), with
 ``gyro="rotation"`` (the gyro's rotation and the IMU distance, PoseNet's direction), and the
 adapting ones also with ``gyro="loss"`` (the gyro rotation term in the adaptation loss, weight
-μ = 1 per radian, the CLI's default) and ``gyro="loss+rotation"``, on
+μ = 1 per radian, the CLI's default) and ``gyro="loss+rotation"``, these two CoVIO rows with the
+equal shares of the loss they were first measured with, and ``covio + gyro loss, current 3/4``:
+the CLI's ``--gyro loss`` (the current triplet 3/4 of the loss: gyro_weight/RULE.md round 2), on
 
 * the shared KITTI 06 and KITTI 01 excerpts (51 grey frames each, 10 Hz; speed and gyro from
   the ground-truth poses, the gyro with the ADIS16448's noise: ``--gyro-from-poses``);
@@ -55,15 +57,17 @@ MODES: dict[str, dict[str, Any]] = {
     "no-replay + gyro": {"batch_size": 1, "gyro": "rotation"},
     "covio + gyro": {"gyro": "rotation"},
     "no-replay + gyro loss": {"batch_size": 1, "gyro": "loss"},
-    "covio + gyro loss": {"gyro": "loss"},
+    # With the gyro loss the CLI's default gives the current triplet 3/4 of the loss
+    # (gyro_weight/RULE.md round 2); these rows keep the equal shares they were measured with.
+    "covio + gyro loss": {"gyro": "loss", "current_weight": "equal"},
     "no-replay + gyro loss+rotation": {"batch_size": 1, "gyro": "loss+rotation"},
-    "covio + gyro loss+rotation": {"gyro": "loss+rotation"},
-    # Diagnostics (not run by default): the current triplet's share of the loss 3/4, the
-    # replay samples 1/8 each (does replay dilute the gyro term? gyro_weight/RULE.md).
-    "covio, current 3/4": {"current_weight": 0.75},
+    "covio + gyro loss+rotation": {"gyro": "loss+rotation", "current_weight": "equal"},
+    # The CLI's --gyro loss: the current triplet 3/4, the replay samples 1/8 each.
     "covio + gyro loss, current 3/4": {"gyro": "loss", "current_weight": 0.75},
+    # A diagnostic (not run by default): the same share without the gyro loss.
+    "covio, current 3/4": {"current_weight": 0.75},
 }
-DIAGNOSTIC_MODES = ("covio, current 3/4", "covio + gyro loss, current 3/4")
+DIAGNOSTIC_MODES = ("covio, current 3/4",)
 GYRO_LOSS_WEIGHT = 1.0  # μ per radian: covio's default (covio.cli.options), not tuned here
 
 

@@ -208,6 +208,52 @@ def test_the_term_teaches_posenet_the_gyros_rotation(networks, monkeypatch):
     assert np.mean(errors[-4:]) < 0.5 * np.mean(errors[:4])
 
 
+def test_the_gyro_loss_gives_the_current_triplet_three_quarters_by_default(networks, monkeypatch):
+    """gyro_weight/RULE.md round 2: with the gyro term and ``current_weight`` at its default the
+    current triplet weighs 3/4 and each replay sample 1/8; ``"equal"`` gives the paper's 1/3."""
+    seen: list[list[float]] = []
+
+    def spy(*args, sample_weights=None, **kwargs):
+        seen.append(sample_weights.tolist())
+        return self_supervised_loss(*args, sample_weights=sample_weights, **kwargs)
+
+    monkeypatch.setattr(covio.online, "self_supervised_loss", spy)
+    replay = ReplayConfig(max_size=10, use_diversity_test=False)
+    frames = drive_frames(8, height=H, width=W)
+    for current_weight, expected in ((None, [0.75, 0.125, 0.125]), ("equal", [1 / 3] * 3)):
+        seen.clear()
+        config = dataclasses.replace(
+            GYRO, batch_size=3, replay=replay, current_weight=current_weight
+        )
+        learner = Learner(copy.deepcopy(networks), config)
+        learner.begin_sequence("s")
+        for i, frame in enumerate(frames):
+            learner.step(frame, i)
+        assert seen[-1] == pytest.approx(expected) and len(seen) >= 3
+    assert OnlineConfig().current_share is None  # the paper's CoVIO: equal shares
+    assert OnlineConfig(gyro="rotation").current_share is None
+    assert (
+        GYRO.current_share == 0.75
+        and dataclasses.replace(GYRO, current_weight=0.5).current_share == 0.5
+    )
+    assert dataclasses.replace(GYRO, current_weight="equal").current_share is None
+
+
+def test_cli_current_weight_takes_equal_or_a_share(capsys):
+    parser = build_parser()
+    base = ["adapt", "synth:forest_road", "--checkpoint", "shipped", "--out", "x", "--gyro", "loss"]
+    assert learner_config(parser.parse_args(base)).current_share == 0.75
+    args = parser.parse_args([*base, "--current-weight", "equal"])
+    assert learner_config(args).current_weight == "equal"
+    assert (
+        learner_config(parser.parse_args([*base, "--current-weight", "0.6"])).current_share == 0.6
+    )
+    for bad in ("0", "1.5", "half", "nan"):
+        with pytest.raises(SystemExit):
+            parser.parse_args([*base, "--current-weight", bad])
+        assert "expected a number in (0, 1] or equal" in capsys.readouterr().err
+
+
 @pytest.mark.heavy
 def test_replay_samples_carry_their_rotations(networks, monkeypatch, tmp_path):
     calls = _recording_loss(monkeypatch)

@@ -157,7 +157,7 @@ def test_sample_weights_by_hand() -> None:
     assert sample_weights(3, 0.5).tolist() == pytest.approx([0.5, 0.25, 0.25])
     assert sample_weights(2, 0.8).tolist() == pytest.approx([0.8, 0.2])
     assert sample_weights(1, 0.5).tolist() == [1.0]  # no replay: the whole loss
-    for value in (0.0, 1.5, -0.2, True):
+    for value in (0.0, 1.5, -0.2, True, "half"):
         with pytest.raises(ValueError, match="current_weight"):
             OnlineConfig(current_weight=value)
 

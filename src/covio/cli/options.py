@@ -593,6 +593,18 @@ def _micro_batch_size(text: str) -> int | str | None:
     return value
 
 
+def _current_weight(text: str) -> float | str:
+    if text == "equal":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1] or equal, got {text!r}")
+    return value
+
+
 def add_learner_options(parser: argparse.ArgumentParser) -> None:
     """The learner's settings (:class:`covio.online.OnlineConfig`, its ``replay``:
     :class:`covio.replay.ReplayConfig`) as options, with ``--device``, ``--precision`` and
@@ -773,11 +785,13 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--current-weight",
-        type=float,
+        type=_current_weight,
         default=d.current_weight,
-        metavar="W",
+        metavar="W|equal",
         help="the current triplet's share of the batch's loss, the other rows (replay samples, "
-        "caught-up triplets) sharing the rest (default: an equal share each, the paper's)",
+        "caught-up triplets) sharing the rest; equal: an equal share each, the paper's "
+        "(default: equal, but 0.75 with --gyro loss or loss+rotation, where equal shares "
+        "dilute the rotation term: benchmarks/results/gyro_weight/RULE.md)",
     )
     g.add_argument("--seed", type=int, default=d.seed)
     add_lengths_option(g, default_help="100 200 ... 800")

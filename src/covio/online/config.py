@@ -12,7 +12,14 @@ from covio.accel import Precision, check_precision_name
 from covio.losses import LossConfig
 from covio.replay import ReplayBuffer, ReplayConfig
 
-__all__ = ["AUTO_MICRO_BATCH_PIXELS", "BASELINES", "GYRO_USES", "OnlineConfig", "PoseFrom"]
+__all__ = [
+    "AUTO_MICRO_BATCH_PIXELS",
+    "BASELINES",
+    "GYRO_LOSS_CURRENT_WEIGHT",
+    "GYRO_USES",
+    "OnlineConfig",
+    "PoseFrom",
+]
 
 PoseFrom = Literal["last_cycle", "after_update", "before_update"]
 Baseline = Literal["constant-velocity", "speed-only", "imu"]
@@ -20,6 +27,10 @@ GyroUse = Literal["off", "loss", "rotation", "loss+rotation"]
 BASELINES: tuple[str, ...] = ("constant-velocity", "speed-only", "imu")
 GYRO_USES: tuple[str, ...] = ("off", "loss", "rotation", "loss+rotation")
 PoseLength = Literal["posenet", "imu"]
+# The current triplet's share of the loss when the gyro term is in it and ``current_weight`` is
+# left at its default: chosen by the rule of benchmarks/results/gyro_weight/RULE.md, round 2
+# (with equal shares the replay samples dilute the term on the pair the output pose is).
+GYRO_LOSS_CURRENT_WEIGHT = 0.75
 POSE_LENGTHS: tuple[str, ...] = ("posenet", "imu")
 # ``micro_batch_size="auto"``: one sample at a time on the CPU from this many pixels (640×192).
 AUTO_MICRO_BATCH_PIXELS = 640 * 192
@@ -123,8 +134,14 @@ class OnlineConfig:
         current_weight: beyond the paper: the current triplet's share of the batch's loss, the
             other rows (replay samples, and the asynchronous learner's caught-up triplets)
             sharing the rest equally (``0.5`` with ``b = 3``: the current triplet 1/2, each
-            replay sample 1/4); ``None`` (default): every row ``1 / rows``, the paper's. A
-            batch of the current triplet alone gives it the whole loss.
+            replay sample 1/4); ``"equal"``: every row ``1 / rows``, the paper's; ``None``
+            (default): ``"equal"`` unless the loss has the gyro term (``gyro`` with ``loss``),
+            then :data:`GYRO_LOSS_CURRENT_WEIGHT` (3/4; with equal shares the replay samples
+            dilute the rotation term on the pair the output pose is:
+            ``benchmarks/results/gyro_weight/RULE.md``, round 2). :attr:`current_share` is
+            the share in effect. A batch of the current triplet alone gives it the whole loss.
+            A run or learner state written with the gyro loss before this default (covio
+            0.1.0 of 2026-12-24) resumes with 3/4; ``"equal"`` keeps its equal shares.
         pose_length: the output pose's length (beyond the paper): ``"posenet"`` (default, the
             paper's: PoseNet's translation as it is) or ``"imu"``: each kept pair's translation
             re-scaled to the gate's IMU distance, PoseNet's rotation and direction kept (only
@@ -166,17 +183,17 @@ class OnlineConfig:
     source_decay: float = 0.0
     generalizer_rate: float = 0.0
     generalizer_mean: bool = False
-    current_weight: float | None = None
+    current_weight: float | Literal["equal"] | None = None
     frozen_depth_stages: int = 0
     pose_length: PoseLength = "posenet"
 
     def __post_init__(self) -> None:
         if self.pose_length not in POSE_LENGTHS:
             raise ValueError(f"pose_length: one of {POSE_LENGTHS}, got {self.pose_length!r}")
-        if self.current_weight is not None:
+        if self.current_weight is not None and self.current_weight != "equal":
             w = self.current_weight
             if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0.0 < w <= 1.0:
-                raise ValueError(f"current_weight must be in (0, 1] or None, got {w!r}")
+                raise ValueError(f"current_weight must be in (0, 1], 'equal' or None, got {w!r}")
             object.__setattr__(self, "current_weight", float(w))
         if not (isinstance(self.source_decay, (int, float)) and 0.0 <= self.source_decay < 1.0):
             raise ValueError(f"source_decay must be in [0, 1), got {self.source_decay!r}")
@@ -238,6 +255,16 @@ class OnlineConfig:
             raise TypeError(f"replay: expected a ReplayConfig, got {type(self.replay).__name__}")
         if not isinstance(self.loss, LossConfig):
             raise TypeError(f"loss: expected a LossConfig, got {type(self.loss).__name__}")
+
+    @property
+    def current_share(self) -> float | None:
+        """The current triplet's share of the loss in effect (``None``: equal shares, the
+        paper's): ``current_weight`` resolved as its docstring says."""
+        if self.current_weight == "equal":
+            return None
+        if self.current_weight is None:
+            return GYRO_LOSS_CURRENT_WEIGHT if self.gyro_loss else None
+        return float(self.current_weight)
 
     @property
     def gyro_loss(self) -> bool:

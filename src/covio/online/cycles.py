@@ -288,7 +288,7 @@ class UpdateCycles:
         pose = np.full((4, 4), np.nan)
         b = batch.batch_size
         chunks = chunks or [slice(0, b)]
-        weights = sample_weights(b, self.config.current_weight).to(
+        weights = sample_weights(b, self.config.current_share).to(
             dtype=batch.images.dtype, device=batch.images.device
         )
         for cycle in range(self.config.update_cycles):

@@ -109,7 +109,7 @@ class LearnerSettings:
         catch_up: beyond the paper: up to this many of the triplets skipped since the
             learner's last step join its next step's batch (module docstring; 0: none, the
             newest triplet alone, as the paper's asynchronous variant). Every row weighs the
-            same (unless ``online.current_weight``), so the current triplet's share of the
+            same (unless ``online.current_share``), so the current triplet's share of the
             loss falls from ``1/b`` to ``1/(b + n)`` with ``n`` caught up.
         cpus: the CPUs the learner process may run on (``()``: its parent's);
             :attr:`covio.realtime.RealtimeConfig.split_cpus` sets them.
