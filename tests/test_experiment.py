@@ -377,6 +377,39 @@ def test_spec_errors_name_the_file_and_field(
         run_experiment(load_spec(tmp_path / "continual.yaml"), out)
 
 
+@pytest.mark.heavy
+def test_baselines_are_rows_of_the_tables(
+    tmp_path: Path, checkpoint: Path, one_torch_thread: None
+) -> None:
+    """A variant's mode may be a baseline: no learning, the baseline's poses online and after
+    all, its row beside the learners'."""
+    from covio.models.checkpoint import load_checkpoint
+    from covio.online import Learner, OnlineConfig
+    from covio.runs import run_learner_on, sequence_metrics
+    from covio.synth import SyntheticSequence
+
+    variants = [
+        {"name": "only-source", "mode": "only-source"},
+        {"name": "dead reckoning", "mode": "imu"},
+        {"name": "straight", "mode": "speed-only"},
+    ]
+    spec = load_spec(_spec(tmp_path, checkpoint, seeds=[0], variants=variants))
+    configs = {j.variant: j.online for j in spec.jobs()}
+    assert configs["dead reckoning"].baseline == "imu" and not configs["dead reckoning"].adapt
+    assert configs["straight"].baseline == "speed-only" and configs["only-source"].baseline is None
+    tables = run_experiment(spec, tmp_path / "out")
+    assert tables is not None
+    t_err = next(t for t in tables if t.name == "tiny_t_err")
+    assert t_err.rows == ("only-source", "dead reckoning", "straight")
+    # The dead-reckoning row is the baseline run by hand on the same drive.
+    frames = SyntheticSequence("forest_road", 6, 64, 64, 1)
+    by_hand = Learner(load_checkpoint(checkpoint), OnlineConfig(adapt=False, baseline="imu"))
+    expected = sequence_metrics(run_learner_on(by_hand, frames, "forest_road"), (1.0, 2.0))
+    assert t_err.values[0, 1, 0] == pytest.approx(expected["t_err_percent"])
+    assert t_err.values[0, 1, 2] == t_err.values[0, 1, 0]  # learns nothing: after all = online
+    assert len({t_err.values[0, r, 0] for r in range(3)}) == 3
+
+
 def test_builtin_specs_load_and_smoke_is_all_five() -> None:
     names = set(builtin_specs())
     assert {"continual-kitti", "transfer-kitti", "transfer-kitti-robotcar"} <= names

@@ -18,6 +18,7 @@ import yaml
 
 from covio.errors import CovioError
 from covio.online import OnlineConfig
+from covio.online.config import BASELINES
 
 __all__ = [
     "BUILTIN_DIR",
@@ -41,7 +42,9 @@ class SpecError(CovioError, ValueError):
 # The built-in specs: covio/runs/experiments/*.yaml (package data), beside this package.
 BUILTIN_DIR = Path(__file__).parent.parent / "experiments"
 TableKind = Literal["continual", "transfer"]
-MODES = ("covio", "no-replay", "only-source")
+# The learner's modes, then the baselines that show what vision adds (no learning: rows of the
+# same tables, so that a table reads CoVIO against inertial dead reckoning).
+MODES = ("covio", "no-replay", "only-source", *BASELINES)
 
 
 @dataclass(frozen=True)
@@ -150,7 +153,8 @@ def shift_seed(spec: str, seed: int) -> str:
 def online_config(variant: Variant, shared: Mapping[str, Any], source: str) -> OnlineConfig:
     """The variant's :class:`OnlineConfig`: defaults, then the spec's ``learner``, then the
     variant's (nested ``replay`` merged), then its mode (``no-replay``: b = 1;
-    ``only-source``: no adaptation)."""
+    ``only-source``: no adaptation; ``constant-velocity``, ``speed-only``, ``imu``: that
+    baseline, no adaptation)."""
     merged: dict[str, Any] = json.loads(json.dumps(dict(shared)))
     for key, value in dict(variant.learner).items():
         if key == "replay" and isinstance(value, Mapping):
@@ -163,6 +167,8 @@ def online_config(variant: Variant, shared: Mapping[str, Any], source: str) -> O
         merged["batch_size"] = 1
     if variant.mode == "only-source":
         merged["adapt"] = False
+    if variant.mode in BASELINES:
+        merged["adapt"], merged["baseline"] = False, variant.mode
     try:
         return OnlineConfig.from_dict(merged)
     except (TypeError, ValueError) as exc:
