@@ -100,6 +100,35 @@ def test_gyro_rates_match_pose_differences() -> None:
     np.testing.assert_allclose(force, expected, atol=0.02)
 
 
+def test_the_synthetic_gyro_has_the_adis16448s_errors() -> None:
+    """White noise, a turn-on bias and a bias random walk of the ADIS16448 (NoiseConfig), the
+    bias from a stream of its own: the white noise and the other sensors are unchanged by it."""
+    from covio.data.imu import GyroNoise
+
+    adis, noise = GyroNoise(), load_domain("sunny_city").noise
+    assert noise.gyro_std_radps == pytest.approx(adis.noise_density_radps_sqrthz * 10.0)
+    assert noise.gyro_random_walk_radps2_sqrthz == adis.random_walk_radps2_sqrthz
+    assert noise.gyro_turn_on_bias_std_radps == adis.turn_on_bias_std_radps
+    seq = SyntheticSequence("sunny_city", frames=601, height=16, width=48, seed=3)
+    t = seq.imu_stream.timestamps_s
+    _, truth, _ = seq.drive.imu_truth(t)
+    error = seq.imu_stream.angular_velocity_radps - truth
+    white = np.diff(error, axis=0) / np.sqrt(2)  # the slow bias cancels in differences
+    assert white.std(0) == pytest.approx([noise.gyro_std_radps] * 3, rel=0.05)
+    # The bias by hand: the same draws from the same stream as the sequence.
+    rng = np.random.default_rng([3, 7])
+    turn_on = rng.normal(0.0, noise.gyro_turn_on_bias_std_radps, 3)
+    steps = rng.normal(0.0, noise.gyro_random_walk_radps2_sqrthz / 10.0, (t.size, 3))
+    bias = turn_on + np.cumsum(steps, axis=0)
+    assert np.abs(bias.mean(0)).max() > 1e-5  # the bias is there
+    # The speed and the accelerometer are untouched by the bias's stream.
+    exact = seq.drive.measure_imu(seq.config.noise, np.random.default_rng([3, 2]))
+    np.testing.assert_array_equal(exact.speed_mps, seq.imu_stream.speed_mps)
+    np.testing.assert_allclose(
+        seq.imu_stream.angular_velocity_radps - exact.angular_velocity_radps, bias, atol=1e-12
+    )
+
+
 def test_same_seed_same_bytes_and_other_seed_differs() -> None:
     def digest(seed: int) -> str:
         seq = SyntheticSequence("snowy_road", frames=12, height=48, width=160, seed=seed)

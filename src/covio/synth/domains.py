@@ -166,11 +166,22 @@ class SkyConfig(_Strict):
 
 
 class NoiseConfig(_Strict):
+    """The sensors' errors. The gyro's defaults are the ADIS16448's (the IMU of the EuRoC MAV
+    data set, its ``mav0/imu0/sensor.yaml``; the same model as
+    :class:`covio.data.imu.GyroNoise`, which ``--gyro-from-poses`` uses): white noise of
+    1.6968e-4 rad/s/√Hz (``gyro_std_radps`` is its standard deviation per sample at
+    ``imu_rate_hz``: 1.6968e-3 rad/s at 100 Hz), a bias random walk of 1.9393e-5 rad/s²/√Hz and
+    a turn-on bias of 7e-5 rad/s per axis (drawn once per drive; the bias left after a
+    standstill calibration, since the file gives none), so that a gain from the gyro is not
+    ground truth leaking in. ``gyro_bias_radps`` adds a fixed bias on every axis."""
+
     image_std: float = Field(1.0, ge=0, description="Gaussian pixel noise (8-bit levels)")
     speed_std_mps: float = Field(0.02, ge=0)
     speed_bias_mps: float = 0.0
-    gyro_std_radps: float = Field(0.002, ge=0)
+    gyro_std_radps: float = Field(1.6968e-3, ge=0)
     gyro_bias_radps: float = 0.0
+    gyro_random_walk_radps2_sqrthz: float = Field(1.9393e-5, ge=0)
+    gyro_turn_on_bias_std_radps: float = Field(7.0e-5, ge=0)
     accel_std_mps2: float = Field(0.05, ge=0)
     accel_bias_mps2: float = 0.0
     imu_rate_hz: float = Field(100.0, gt=0)

@@ -325,8 +325,16 @@ class Drive:
         specific_force = np.einsum("nji,nj->ni", R, accel_world - gravity_world)
         return v, omega, specific_force
 
-    def measure_imu(self, noise: NoiseConfig, rng: np.random.Generator) -> ImuStream:
-        """Noisy IMU samples at ``noise.imu_rate_hz`` over the whole drive."""
+    def measure_imu(
+        self,
+        noise: NoiseConfig,
+        rng: np.random.Generator,
+        bias_rng: np.random.Generator | None = None,
+    ) -> ImuStream:
+        """Noisy IMU samples at ``noise.imu_rate_hz`` over the whole drive: white noise from
+        ``rng``; the gyro's turn-on bias and bias random walk from ``bias_rng`` (a stream of
+        its own, so that the white noise of every sensor stays what it was without them;
+        ``None``: no turn-on bias and no random walk)."""
         count = int(np.floor(self.duration_s * noise.imu_rate_hz + 1e-9)) + 1
         t = np.arange(count) / noise.imu_rate_hz
         v, omega, force = self.imu_truth(t)
@@ -334,6 +342,11 @@ class Drive:
         # Wheel odometry reads exactly zero at standstill, and never a negative speed.
         speed = np.where(v > 1e-2, np.maximum(speed, 0.0), 0.0)
         omega = omega + noise.gyro_bias_radps + rng.normal(0.0, noise.gyro_std_radps, (count, 3))
+        if bias_rng is not None:
+            turn_on = bias_rng.normal(0.0, noise.gyro_turn_on_bias_std_radps, 3)
+            step_std = noise.gyro_random_walk_radps2_sqrthz / np.sqrt(noise.imu_rate_hz)
+            walk = np.cumsum(bias_rng.normal(0.0, step_std, (count, 3)), axis=0)
+            omega = omega + turn_on + walk
         force = force + noise.accel_bias_mps2 + rng.normal(0.0, noise.accel_std_mps2, (count, 3))
         return ImuStream(t, speed, omega, force)
 

@@ -89,7 +89,9 @@ class SyntheticSequence(Sequence):
         self.drive = make_drive(self.config, duration, np.random.default_rng([self.seed, 0]))
         self.scene = build_scene(self.config, self.drive, np.random.default_rng([self.seed, 1]))
         self.imu_stream: ImuStream = self.drive.measure_imu(
-            self.config.noise, np.random.default_rng([self.seed, 2])
+            self.config.noise,
+            np.random.default_rng([self.seed, 2]),
+            np.random.default_rng([self.seed, 7]),  # the gyro's bias (NoiseConfig)
         )
         self._imu = split_imu_by_frames(self.imu_stream, self._times)
         self._poses = self.drive.poses(self._times)
