@@ -212,6 +212,13 @@ class GyroNoise:
         if not np.isfinite(self.rate_hz) or self.rate_hz <= 0:
             raise DataError(f"must be > 0, got {self.rate_hz}", field="rate_hz")
 
+    def add_bias(self, rates: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """``rates`` ``(N, 3)`` at ``rate_hz`` plus the slow part of the error: the turn-on
+        bias (drawn first from ``rng``) and the bias random walk (drawn next)."""
+        turn_on = rng.normal(0.0, self.turn_on_bias_std_radps, 3)
+        steps = rng.normal(0.0, self.random_walk_radps2_sqrthz / np.sqrt(self.rate_hz), rates.shape)
+        return rates + turn_on + np.cumsum(steps, axis=0)
+
 
 def imu_from_poses(
     times_s: np.ndarray,
@@ -258,8 +265,6 @@ def imu_from_poses(
     gyro = np.concatenate(omega)
     if noise is not None:
         rng = np.random.default_rng(seed)
-        bias = rng.normal(0.0, noise.turn_on_bias_std_radps, 3)
-        steps = rng.normal(0.0, noise.random_walk_radps2_sqrthz / np.sqrt(rate), gyro.shape)
-        white = rng.normal(0.0, noise.noise_density_radps_sqrthz * np.sqrt(rate), gyro.shape)
-        gyro = gyro + bias + np.cumsum(steps, axis=0) + white
+        gyro = noise.add_bias(gyro, rng)
+        gyro = gyro + rng.normal(0.0, noise.noise_density_radps_sqrthz * np.sqrt(rate), gyro.shape)
     return ImuStream(sample_t, np.concatenate(speed), gyro)

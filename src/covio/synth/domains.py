@@ -14,6 +14,8 @@ from typing import Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from covio.data.imu import GyroNoise
+
 __all__ = ["DomainConfig", "MaterialConfig", "list_domains", "load_domain"]
 
 Color = tuple[float, float, float]
@@ -165,6 +167,9 @@ class SkyConfig(_Strict):
     cloudiness: float = Field(0.3, ge=0, le=1)
 
 
+_ADIS16448 = GyroNoise()  # its defaults are the ADIS16448's
+
+
 class NoiseConfig(_Strict):
     """The sensors' errors. The gyro's defaults are the ADIS16448's (the IMU of the EuRoC MAV
     data set, its ``mav0/imu0/sensor.yaml``; the same model as
@@ -180,8 +185,8 @@ class NoiseConfig(_Strict):
     speed_bias_mps: float = 0.0
     gyro_std_radps: float = Field(1.6968e-3, ge=0)
     gyro_bias_radps: float = 0.0
-    gyro_random_walk_radps2_sqrthz: float = Field(1.9393e-5, ge=0)
-    gyro_turn_on_bias_std_radps: float = Field(7.0e-5, ge=0)
+    gyro_random_walk_radps2_sqrthz: float = Field(_ADIS16448.random_walk_radps2_sqrthz, ge=0)
+    gyro_turn_on_bias_std_radps: float = Field(_ADIS16448.turn_on_bias_std_radps, ge=0)
     accel_std_mps2: float = Field(0.05, ge=0)
     accel_bias_mps2: float = 0.0
     imu_rate_hz: float = Field(100.0, gt=0)

@@ -23,7 +23,7 @@ from functools import cached_property
 import numpy as np
 from scipy.signal import lfilter
 
-from covio.data.imu import ImuStream
+from covio.data.imu import GyroNoise, ImuStream
 from covio.synth.domains import DomainConfig, NoiseConfig, TrajectoryConfig
 
 __all__ = ["Drive", "make_drive", "rotation_x", "rotation_y", "rotation_z"]
@@ -343,10 +343,12 @@ class Drive:
         speed = np.where(v > 1e-2, np.maximum(speed, 0.0), 0.0)
         omega = omega + noise.gyro_bias_radps + rng.normal(0.0, noise.gyro_std_radps, (count, 3))
         if bias_rng is not None:
-            turn_on = bias_rng.normal(0.0, noise.gyro_turn_on_bias_std_radps, 3)
-            step_std = noise.gyro_random_walk_radps2_sqrthz / np.sqrt(noise.imu_rate_hz)
-            walk = np.cumsum(bias_rng.normal(0.0, step_std, (count, 3)), axis=0)
-            omega = omega + turn_on + walk
+            gyro = GyroNoise(
+                random_walk_radps2_sqrthz=noise.gyro_random_walk_radps2_sqrthz,
+                turn_on_bias_std_radps=noise.gyro_turn_on_bias_std_radps,
+                rate_hz=noise.imu_rate_hz,
+            )
+            omega = gyro.add_bias(omega, bias_rng)
         force = force + noise.accel_bias_mps2 + rng.normal(0.0, noise.accel_std_mps2, (count, 3))
         return ImuStream(t, speed, omega, force)
 
