@@ -18,6 +18,7 @@ from covio.batch import TripletBatch, flip_horizontally
 from covio.cli import build_parser
 from covio.cli.options import learner_config
 from covio.data.frame import DataError, FrameList
+from covio.errors import OptionError
 from covio.inertial import so3_exp, so3_log
 from covio.losses import LossConfig, rotation_loss, self_supervised_loss
 from covio.models.bundle import ModelConfig, Networks
@@ -248,10 +249,12 @@ def test_cli_current_weight_takes_equal_or_a_share(capsys):
     assert (
         learner_config(parser.parse_args([*base, "--current-weight", "0.6"])).current_share == 0.6
     )
-    for bad in ("0", "1.5", "half", "nan"):
-        with pytest.raises(SystemExit):
-            parser.parse_args([*base, "--current-weight", bad])
-        assert "expected a number in (0, 1] or equal" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parser.parse_args([*base, "--current-weight", "half"])
+    assert "expected a number or equal, got 'half'" in capsys.readouterr().err
+    for bad in ("0", "1.5", "nan"):
+        with pytest.raises(OptionError, match=r"current_weight must be in \(0, 1\], 'equal'"):
+            learner_config(parser.parse_args([*base, "--current-weight", bad]))
 
 
 @pytest.mark.heavy

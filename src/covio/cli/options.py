@@ -594,15 +594,13 @@ def _micro_batch_size(text: str) -> int | str | None:
 
 
 def _current_weight(text: str) -> float | str:
+    """``equal`` or a number (its range is :class:`~covio.online.OnlineConfig`'s check)."""
     if text == "equal":
         return text
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
-        value = -1.0
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1] or equal, got {text!r}")
-    return value
+        raise argparse.ArgumentTypeError(f"expected a number or equal, got {text!r}") from None
 
 
 def add_learner_options(parser: argparse.ArgumentParser) -> None:
