@@ -3,7 +3,8 @@
 Reads the shipped model's and the candidate's ``benchmarks/posenet_motion.py`` results (the
 ``motion_bins`` of each) and ``benchmarks/inertial_baselines.py`` results (only-source and
 CoVIO t_err on the KITTI excerpts, only-source on the unseen domains' stop_and_go and
-intersection drives), checks (a)–(d) and writes the verdict with every number it used.
+intersection drives), checks (a)–(d) and writes the verdict with every number it used and,
+per input file, the model, commit, machine and date that made it.
 
     .venv/bin/python benchmarks/judge_motion_model.py \\
         --motion-shipped M0.json --motion-candidate M1.json \\
@@ -30,6 +31,17 @@ def _pooled(path: Path) -> dict[str, Any]:
     data = json.loads(path.read_text())
     (entry,) = data.values()  # one checkpoint per file
     return entry["motion_bins"]["unseen_stress_pooled"]
+
+
+def _provenance(path: Path) -> dict[str, Any]:
+    """The provenance record of a results file (a motion file keeps it per checkpoint)."""
+    data = json.loads(path.read_text())
+    if "provenance" in data:
+        record = data["provenance"]
+    else:
+        (entry,) = data.values()
+        record = entry["provenance"]
+    return {"file": str(path), **record}
 
 
 def _bins(pooled: dict[str, Any]) -> dict[str, float]:
@@ -90,6 +102,10 @@ def main() -> int:
         (args.motion_shipped, args.motion_candidate),
         (args.drives_shipped, args.drives_candidate),
     )
+    verdict["provenance"] = {
+        name: _provenance(getattr(args, name.replace("-", "_")))
+        for name in ("motion-shipped", "motion-candidate", "drives-shipped", "drives-candidate")
+    }
     args.out.write_text(json.dumps(verdict, indent=2) + "\n")
     print(json.dumps(verdict, indent=2))
     return 0
