@@ -164,14 +164,9 @@ def test_command_check_finds_a_wrong_option(parser: argparse.ArgumentParser) -> 
 
 
 def test_cli_reference_generator_lists_every_command() -> None:
-    import importlib.util
+    from helpers.scripts import load_script
 
-    script = ROOT / "docs" / "make_cli_reference.py"
-    spec = importlib.util.spec_from_file_location("make_cli_reference", script)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    text = module.render()
+    text = load_script(ROOT / "docs" / "make_cli_reference.py").render()
     for heading in ("## `covio adapt`", "## `covio data info`", "## `covio export onnx`"):
         assert heading in text
     assert text.count("```text") == text.count("## `covio")

@@ -3,7 +3,6 @@ hand-made rows."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -11,15 +10,13 @@ from pathlib import Path
 
 import pytest
 
+from helpers.scripts import load_script
+
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "judge_gyro_loss.py"
 
 
 def _gyro_judge():
-    spec = importlib.util.spec_from_file_location("judge_gyro_loss", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SCRIPT)
 
 
 def _gyro_rows(paper, candidate, same_share) -> dict:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -12,6 +11,7 @@ import numpy as np
 import pytest
 
 from covio.evaluation.tables import SeedTable
+from helpers.scripts import load_script
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "judge_retention.py"
 COLUMNS = (
@@ -22,11 +22,7 @@ COLUMNS = (
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("judge_retention", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SCRIPT)
 
 
 def _table(rows: dict[str, list[tuple[float, float, float]]], name: str = "t") -> dict:

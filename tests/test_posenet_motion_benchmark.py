@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -10,16 +9,13 @@ import pytest
 import torch
 
 from covio.geometry import matrix_to_axis_angle
+from helpers.scripts import load_script
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "posenet_motion.py"
 
 
 def _module():
-    spec = importlib.util.spec_from_file_location("posenet_motion", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(SCRIPT)
 
 
 class OraclePoseNet:
