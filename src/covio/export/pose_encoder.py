@@ -63,7 +63,7 @@ __all__ = [
 log = logging.getLogger("covio.export")
 TOLERANCE = 1e-4  # relative to the features' largest magnitude (float32 both sides)
 # int8 against PyTorch's float32: ‖f_int8 − f‖ / ‖f‖ on a held-out synthetic pair (the shipped
-# model: 0.03–0.04 on synthetic pairs and on the KITTI excerpts)
+# model: 0.062, ``int8_check_relative_error`` of benchmarks/results/predictor_int8.json)
 INT8_TOLERANCE = 0.15
 # the calibration recipe, part of the int8 file's name: a change gives a new file
 CALIBRATION = "synth1"
