@@ -24,8 +24,14 @@ any model was measured with it (issue "Odometry on real drives"): **a model read
 every bin with at least 10 pairs, pooled over the unseen domains' stress drives, has a slope
 within 15 % of 1** (``reads_motion``).
 
+``--source-domains D ...`` (a diagnostic outside the rule): the same stress drives of domains
+the model was trained on (seed 78, a drive none of the training seeds drove), pooled into
+``source_stress_pooled``. Slopes near 1 there and compressed on the unseen domains say that the
+reading does not carry over to looks the model never saw; compressed on both, that it was never
+learned.
+
     .venv/bin/python benchmarks/posenet_motion.py [--checkpoint CKPT ...] \
-        [--out benchmarks/results/posenet_motion.json]
+        [--source-domains sunny_city desert_road] [--out benchmarks/results/posenet_motion.json]
 """
 
 from __future__ import annotations
@@ -156,14 +162,15 @@ def reads_motion(bins: dict[str, Any]) -> bool:
     return bool(judged) and all(abs(b["slope"] - 1.0) <= SLOPE_TOLERANCE for b in judged)
 
 
-def stress_and_real_bins(nets: Any, height: int, width: int) -> dict[str, Any]:
-    """``motion_bins`` per stress drive and real excerpt, and pooled over the unseen domains'
-    stress drives (the rule's input)."""
+def pooled_stress_bins(
+    nets: Any, domains: tuple[str, ...], height: int, width: int, per_set: dict[str, Any]
+) -> dict[str, Any]:
+    """``motion_bins`` of every drive preset of ``domains`` (``STRESS_FRAMES`` frames, seed
+    ``STRESS_SEED``), each written into ``per_set``, and of all of them pooled (returned)."""
     from covio.synth import SyntheticSequence, list_drives
 
-    per_set: dict[str, Any] = {}
     pooled: dict[str, list[np.ndarray]] = {}
-    for domain in UNSEEN_DOMAINS:
+    for domain in domains:
         for drive in list_drives():
             sequence = SyntheticSequence(
                 domain, STRESS_FRAMES, height, width, seed=STRESS_SEED, drive=drive
@@ -173,6 +180,14 @@ def stress_and_real_bins(nets: Any, height: int, width: int) -> dict[str, Any]:
                 pooled.setdefault(key, []).append(values)
             per_set[f"{domain}:{drive}"] = motion_bins(readings)
             print(f"  {domain}:{drive}: {_line(per_set[f'{domain}:{drive}'])}", flush=True)
+    return motion_bins({k: np.concatenate(v) for k, v in pooled.items()})
+
+
+def stress_and_real_bins(nets: Any, height: int, width: int) -> dict[str, Any]:
+    """``motion_bins`` per stress drive and real excerpt, and pooled over the unseen domains'
+    stress drives (the rule's input)."""
+    per_set: dict[str, Any] = {}
+    unseen = pooled_stress_bins(nets, UNSEEN_DOMAINS, height, width, per_set)
     for name, path in (("kitti_06_excerpt", SHARED), ("kitti_01_excerpt", SHARED_01)):
         frames = _kitti(path, height, width)
         if frames is None:
@@ -180,7 +195,6 @@ def stress_and_real_bins(nets: Any, height: int, width: int) -> dict[str, Any]:
             continue
         per_set[name] = motion_bins(consecutive_readings(nets, frames))
         print(f"  {name}: {_line(per_set[name])}", flush=True)
-    unseen = motion_bins({k: np.concatenate(v) for k, v in pooled.items()})
     return {
         "rule": (
             f"every bin with >= {MIN_PAIRS} pairs, pooled over the stress drives of "
@@ -256,8 +270,18 @@ def measure(nets: Any, frames: list[Any]) -> dict[str, Any]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--checkpoint", action="append", help="default: shipped (repeatable)")
+    parser.add_argument(
+        "--source-domains",
+        nargs="+",
+        default=[],
+        metavar="DOMAIN",
+        help="also pool the stress drives of these (trained-on) domains: a diagnostic",
+    )
     parser.add_argument("--out", type=Path, default=HERE / "results" / "posenet_motion.json")
     args = parser.parse_args()
+    overlap = set(args.source_domains) & set(UNSEEN_DOMAINS)
+    if overlap:
+        parser.error(f"--source-domains: {sorted(overlap)} are the rule's unseen domains")
     torch.set_num_threads(2)
     result: dict[str, Any] = {}
     for checkpoint in args.checkpoint or ["shipped"]:
@@ -295,6 +319,17 @@ def main() -> int:
             f"{bins['reads_motion']}",
             flush=True,
         )
+        if args.source_domains:
+            source = tuple(args.source_domains)
+            bins["source_domains"] = list(source)
+            bins["source_stress_pooled"] = pooled_stress_bins(
+                nets, source, cfg.height, cfg.width, bins["per_set"]
+            )
+            print(
+                f"{checkpoint} source domains' stress drives pooled: "
+                f"{_line(bins['source_stress_pooled'])}",
+                flush=True,
+            )
         result[checkpoint] = entry
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out, json.dumps(result, indent=2) + "\n")

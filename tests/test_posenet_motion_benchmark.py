@@ -98,3 +98,51 @@ def test_bins_by_hand_and_a_network_that_reads_one_speed_fails_the_rule() -> Non
     assert module.reads_motion(module.motion_bins(many)) is False
     exact = dict(many, pred_m=many["true_m"], pred_yaw=many["true_yaw"])
     assert module.reads_motion(module.motion_bins(exact)) is True
+
+
+class ConstantPoseNet:
+    """Reads half a metre forward and no turn, whatever the pair."""
+
+    def pose(self, a: torch.Tensor, b: torch.Tensor):
+        return torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 0.5]])
+
+
+def test_pooled_stress_bins_pool_every_drive_of_the_domains(monkeypatch) -> None:
+    import covio.synth
+    from covio.synth import SyntheticSequence
+
+    module = _module()
+    drives = ["stop_and_go", "highway"]  # two presets keep it cheap; slow and fast pairs
+    monkeypatch.setattr(covio.synth, "list_drives", lambda: drives)
+    monkeypatch.setattr(module, "STRESS_FRAMES", 6)
+    per_set: dict = {}
+    pooled = module.pooled_stress_bins(ConstantPoseNet(), ("sunny_city",), 16, 48, per_set)
+    assert sorted(per_set) == sorted(f"sunny_city:{d}" for d in drives)
+    assert pooled["pairs"] == sum(b["pairs"] for b in per_set.values()) == 5 * len(drives)
+    # The truth, gathered independently from the same seeded drives.
+    true_m = []
+    for drive in drives:
+        sequence = SyntheticSequence("sunny_city", 6, 16, 48, seed=module.STRESS_SEED, drive=drive)
+        poses = [np.asarray(sequence[i].pose, dtype=np.float64) for i in range(len(sequence))]
+        true_m += [np.linalg.norm(poses[k + 1][:3, 3] - poses[k][:3, 3]) for k in range(5)]
+    true_m = np.array(true_m)
+    filled = 0
+    for name, b in pooled["speed_bins"].items():
+        lo, hi = (float(x) for x in name.removesuffix(" m").split("-"))
+        inside = true_m[(true_m >= lo) & (true_m < hi)]
+        assert b["pairs"] == inside.size
+        if inside.size:
+            filled += 1
+            assert b["slope"] == pytest.approx(0.5 * inside.sum() / (inside**2).sum(), rel=1e-4)
+    assert filled >= 2  # creeping and highway pairs both binned
+
+
+def test_source_domains_may_not_be_the_rules_unseen_ones(monkeypatch, capsys) -> None:
+    import sys
+
+    module = _module()
+    monkeypatch.setattr(sys, "argv", ["posenet_motion.py", "--source-domains", "night_city"])
+    with pytest.raises(SystemExit) as exit_info:
+        module.main()
+    assert exit_info.value.code == 2
+    assert "['night_city'] are the rule's unseen domains" in capsys.readouterr().err
