@@ -15,6 +15,7 @@ from covio.synth.randomise import (
     DomainRandomisation,
     ImageParams,
     LayoutRandomisation,
+    LookRandomisation,
     Randomisation,
     apply_image_params,
     draw_image_params,
@@ -23,6 +24,7 @@ from covio.synth.randomise import (
     randomise_camera,
     randomise_image,
     randomise_layout,
+    randomise_look,
 )
 
 H, W = 64, 192
@@ -336,3 +338,115 @@ def test_full_layout_preset_keeps_full_s_camera_and_adds_the_layout() -> None:
     f = both.config.road.width_m / full.config.road.width_m
     assert f != 1.0
     assert randomise_layout(full.config, LayoutRandomisation(), 4) == both.config
+
+
+def _fixed_look(**ranges: Any) -> LookRandomisation:
+    """A look whose every range is one value (neutral unless given), so results are by hand."""
+    neutral: dict[str, Any] = {
+        name: (1.0, 1.0)
+        for name in (
+            "colour_gain_range",
+            "brightness_range",
+            "variation_scale_range",
+            "texture_scale_range",
+            "sun_scale_range",
+            "ambient_scale_range",
+            "fog_scale_range",
+            "sky_gain_range",
+        )
+    }
+    neutral["extra_content_probability"] = 0.0
+    return LookRandomisation(**{**neutral, **ranges})
+
+
+def test_look_with_fixed_ranges_changes_colours_light_and_sky_as_stated() -> None:
+    domain = load_domain("sunny_city")
+    look = _fixed_look(
+        colour_gain_range=(1.5, 1.5),
+        brightness_range=(2.0, 2.0),
+        variation_scale_range=(3.0, 3.0),
+        texture_scale_range=(0.5, 0.5),
+        sun_elevation_deg_range=(20.0, 20.0),
+        sun_scale_range=(0.5, 0.5),
+        ambient_scale_range=(2.0, 2.0),
+        fog_scale_range=(0.25, 0.25),
+        sky_gain_range=(0.5, 0.5),
+        cloudiness_range=(0.6, 0.6),
+    )
+    drawn = randomise_look(domain, look, 3)
+    a, b = domain.road.asphalt, drawn.road.asphalt
+    # colour x 1.5 (gain) x 2 (brightness) = x 3, clipped to 1.
+    np.testing.assert_allclose(b.color, np.minimum(np.array(a.color) * 3.0, 1.0), rtol=1e-12)
+    assert b.color2 is not None and a.color2 is not None
+    np.testing.assert_allclose(b.color2, np.array(a.color2) * 3.0, rtol=1e-12)
+    assert b.variation == pytest.approx(min(1.0, 3 * a.variation))
+    assert b.scale_m == pytest.approx(a.scale_m / 2)
+    wall = domain.buildings.materials[0]
+    assert drawn.buildings.materials[0].pattern_color == pytest.approx(
+        tuple(min(1.0, 3 * c) for c in wall.pattern_color)
+    )
+    assert drawn.lighting.sun_elevation_deg == pytest.approx(20.0)
+    assert 0.0 <= drawn.lighting.sun_azimuth_deg < 360.0
+    assert drawn.lighting.sun_intensity == pytest.approx(domain.lighting.sun_intensity / 2)
+    assert drawn.lighting.ambient == pytest.approx(domain.lighting.ambient * 2)
+    assert drawn.lighting.fog_distance_m == pytest.approx(domain.lighting.fog_distance_m / 4)
+    assert drawn.sky.zenith_color == pytest.approx(tuple(c / 2 for c in domain.sky.zenith_color))
+    assert drawn.lighting.fog_color == pytest.approx(
+        tuple(c / 2 for c in domain.lighting.fog_color)
+    )
+    assert drawn.sky.cloudiness == pytest.approx(0.6)
+    # The geometry stays: a look is not a layout.
+    assert drawn.road.width_m == domain.road.width_m and drawn.camera == domain.camera
+    assert drawn.buildings.setback_m == domain.buildings.setback_m
+
+
+def test_look_adds_the_roadside_content_a_domain_lacks_and_keeps_what_it_has() -> None:
+    desert = load_domain("desert_road")  # boulders, no trees, no walls
+    every = randomise_look(
+        desert, _fixed_look(extra_content_probability=1.0, extra_density_per_100m=(5.0, 5.0)), 0
+    )
+    assert every.trees.per_100m == 5.0 and every.walls.enabled
+    assert every.trees.foliage is not None and every.walls.material is not None
+    assert every.boulders == desert.boulders  # it had boulders: kept (neutral gains)
+    never = randomise_look(desert, _fixed_look(), 0)
+    assert never.trees.per_100m == 0 and not never.walls.enabled
+    # With the neutral ranges nothing but the light's direction and clouds change.
+    assert never.road == desert.road and never.boulders == desert.boulders
+
+
+def test_look_is_drawn_from_the_seed_and_spreads_the_materials() -> None:
+    domain, look = load_domain("sunny_city"), LookRandomisation()
+    assert randomise_look(domain, look, 5) == randomise_look(domain, look, 5)
+    ratios = []
+    for seed in range(40):
+        drawn = randomise_look(domain, look, seed)
+        ratio = np.array(drawn.road.asphalt.color) / np.array(domain.road.asphalt.color)
+        lo = look.colour_gain_range[0] * look.brightness_range[0]
+        hi = look.colour_gain_range[1] * look.brightness_range[1]
+        assert np.all(ratio >= lo - 1e-9) and np.all(ratio <= hi + 1e-9)
+        ratios.append(ratio)
+    spread = np.array(ratios)
+    assert spread.min() < 0.6 and spread.max() > 1.6  # the range is used, not a corner of it
+    # Channels are drawn apart: the asphalt's grey gets tinted.
+    assert np.mean(np.ptp(spread, axis=1)) > 0.1
+
+
+def test_look_ranges_are_validated() -> None:
+    with pytest.raises(ValueError, match="brightness_range"):
+        LookRandomisation(brightness_range=(2.0, 1.0))
+    with pytest.raises(ValueError, match="sun_elevation_deg_range"):
+        LookRandomisation(sun_elevation_deg_range=(10.0, 95.0))
+    with pytest.raises(ValueError, match="cloudiness_range"):
+        LookRandomisation(cloudiness_range=(0.0, 1.5))
+    with pytest.raises(ValueError, match="extra_content_probability"):
+        LookRandomisation(extra_content_probability=1.5)
+
+
+def test_full_look_preset_is_full_layout_plus_the_look() -> None:
+    def sequence(name: str) -> SyntheticSequence:
+        return SyntheticSequence("desert_road", 3, 32, 96, seed=4, randomisation=preset(name))
+
+    layout, look = sequence("full-layout"), sequence("full-look")
+    assert randomise_look(layout.config, LookRandomisation(), 4) == look.config
+    assert not np.array_equal(layout[1].image, look[1].image)
+    assert look.metadata()["randomisation"]["look"]["extra_content_probability"] == 0.5

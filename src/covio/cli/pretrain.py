@@ -236,8 +236,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="domain randomisation of the training triplets: none (default), photometric "
         "(exposure, gamma, white balance, blur, vignetting, greyscale per triplet, noise per "
         "frame), full (photometric + camera height, pitch, field of view per synthetic "
-        "sequence) or full-layout (full + the street's lateral scale: road width and setbacks, "
-        "per sequence); see covio.synth.randomise",
+        "sequence), full-layout (full + the street's lateral scale: road width and setbacks, "
+        "per sequence) or full-look (full-layout + the scene's look per sequence: material "
+        "colours and textures, sun, sky, fog, added trees, boulders, walls); see "
+        "covio.synth.randomise",
     )
     add_hidden_alias(parser, "--randomise", randomisation)
     parser.add_argument(

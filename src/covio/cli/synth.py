@@ -55,8 +55,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="domain randomisation (covio.synth.randomise): none (default), photometric "
         "(exposure, gamma, white balance, noise, blur, vignetting, grey in half the frames; per "
         "frame), full (photometric + camera height, pitch and field of view drawn from the "
-        "seed) or full-layout (full + the street's width and setbacks scaled by a factor drawn "
-        "from the seed); without a value: full",
+        "seed), full-layout (full + the street's width and setbacks scaled by a factor drawn "
+        "from the seed) or full-look (full-layout + material colours and textures, sun, sky, "
+        "fog and added roadside objects drawn from the seed); without a value: full",
     )
     add_hidden_alias(p, "--randomise", randomisation)
     p.add_argument("--sequence-id", default="00", help="KITTI sequence id to write (default 00)")

@@ -48,8 +48,8 @@ class PretrainConfig:
             (:mod:`covio.native`; default; float32 on the CPU, else the torch kernels).
         loss: the loss's weights and settings.
         randomisation: domain randomisation preset (:mod:`covio.synth.randomise`: ``none``,
-            ``photometric``, ``full``, ``full-layout``; ``None`` = ``none``, today's training
-            bit for bit). Its
+            ``photometric``, ``full``, ``full-layout``, ``full-look``; ``None`` = ``none``,
+            today's training bit for bit). Its
             image part is applied to the source images of every training triplet before
             everything else (so the loss compares, and the networks see, randomised images;
             colour jitter and flips come on top): one draw of exposure, gamma, white balance,
@@ -57,7 +57,8 @@ class PretrainConfig:
             camera — and sensor noise drawn per frame. Its camera part (``full``) draws the
             camera height, pitch and field of view of each synthetic source sequence from its
             seed (:func:`synthetic_sequences`), its layout part (``full-layout``) the scale of
-            the sequence's street across (road width, setbacks). The draws come from the run's
+            the sequence's street across (road width, setbacks), its look part (``full-look``)
+            the sequence's materials, light, sky and roadside objects. The draws come from the run's
             seeded generator: deterministic, and resumed runs continue them.
         init_from: start from this checkpoint's weights (any :func:`load_checkpoint` path, a
             ``.covz`` file or ``shipped``) instead of random or ImageNet weights: a fine-tuning

@@ -56,9 +56,29 @@ over-reads the motion in a narrower street (a sunny_city drive with the lateral 
 reads 1.34× its motion with the 192×64 model that shipped before, × 1.0 reads 0.99×), as on KITTI's
 streets lined with parked cars. Drawing the layout per sequence takes that cue away.
 
+Look effects (:class:`LookRandomisation`, :func:`randomise_look`)
+-----------------------------------------------------------------
+Per sequence, from ``numpy.random.default_rng([seed, 8])`` (a stream of its own): the domain's
+look is redrawn so that two sequences of one domain look as different as two domains do. Every
+material of the scene (road, kerb, verge, terrain, buildings, trees, poles, walls, boulders,
+hills, in the order of :meth:`DomainConfig.model_dump`) gets per-channel colour gains
+``g_c ~ logU(colour_gain_range)`` and a brightness ``b ~ logU(brightness_range)`` on its
+``color``, ``color2`` and ``pattern_color`` (``c ← clip(b · g_c · c, 0, 1)``), its texture
+contrast ``variation ← min(1, variation · U(variation_scale_range))`` and its noise cell size
+``scale_m ← scale_m · logU(texture_scale_range)``. The light: sun elevation
+``~ U(sun_elevation_deg_range)``, azimuth ``~ U(0, 360)``, sun intensity ``× U(sun_scale_range)``,
+ambient ``× logU(ambient_scale_range)``, fog distance ``× logU(fog_scale_range)``; the sky's
+three colours (and the fog colour) get per-channel gains ``~ logU(sky_gain_range)``, its
+cloudiness ``~ U(cloudiness_range)``. Scene content: each of trees, boulders and walls that the
+domain lacks is added with probability ``extra_content_probability`` (trees and boulders at
+``U(extra_density_per_100m)`` per 100 m and side, with grey materials that the colour gains
+then tint), so that no kind of roadside object belongs to one domain. The ranges are generic
+(none is fitted to a held-out domain); the numbers are drawn in a fixed order whatever the
+domain, per material in its order.
+
 Presets (:func:`preset`): ``none`` (nothing), ``photometric`` (all image effects, greyscale in
 half of the images), ``full`` (``photometric`` and the camera), ``full-layout`` (``full`` and
-the layout).
+the layout), ``full-look`` (``full-layout`` and the look).
 """
 
 from __future__ import annotations
@@ -76,6 +96,7 @@ __all__ = [
     "DomainRandomisation",
     "ImageParams",
     "LayoutRandomisation",
+    "LookRandomisation",
     "Randomisation",
     "apply_image_params",
     "draw_image_params",
@@ -84,6 +105,7 @@ __all__ = [
     "randomise_camera",
     "randomise_image",
     "randomise_layout",
+    "randomise_look",
 ]
 
 Range = tuple[float, float]
@@ -379,20 +401,138 @@ def randomise_layout(domain: DomainConfig, config: LayoutRandomisation, seed: in
 
 
 @dataclass(frozen=True)
+class LookRandomisation:
+    """Per-sequence look of the scene: materials, light, sky, roadside content (see the module
+    docstring; ``logU`` ranges are drawn log-uniformly, the others uniformly)."""
+
+    colour_gain_range: Range = (0.7, 1.4)
+    brightness_range: Range = (0.55, 1.8)
+    variation_scale_range: Range = (0.6, 1.6)
+    texture_scale_range: Range = (0.5, 2.0)
+    sun_elevation_deg_range: Range = (8.0, 80.0)
+    sun_scale_range: Range = (0.3, 1.3)
+    ambient_scale_range: Range = (0.5, 2.0)
+    fog_scale_range: Range = (0.3, 2.5)
+    sky_gain_range: Range = (0.6, 1.6)
+    cloudiness_range: Range = (0.0, 0.85)
+    extra_content_probability: float = 0.5
+    extra_density_per_100m: Range = (2.0, 14.0)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "colour_gain_range",
+            "brightness_range",
+            "variation_scale_range",
+            "texture_scale_range",
+            "ambient_scale_range",
+            "fog_scale_range",
+            "sky_gain_range",
+        ):
+            _check_range(name, getattr(self, name), 1e-6)
+        _check_range("sun_elevation_deg_range", self.sun_elevation_deg_range, -10.0)
+        if self.sun_elevation_deg_range[1] > 90:
+            raise ValueError("sun_elevation_deg_range must lie in [-10, 90]")
+        _check_range("sun_scale_range", self.sun_scale_range, 0.0)
+        _check_range("cloudiness_range", self.cloudiness_range, 0.0)
+        if self.cloudiness_range[1] > 1:
+            raise ValueError("cloudiness_range must lie in [0, 1]")
+        _check_range("extra_density_per_100m", self.extra_density_per_100m, 0.0)
+        if not 0.0 <= self.extra_content_probability <= 1.0:
+            raise ValueError(
+                f"extra_content_probability: expected 0..1, got {self.extra_content_probability}"
+            )
+
+
+def _log_uniform(r: Range, x: float) -> float:
+    lo, hi = np.log(r[0]), np.log(r[1])
+    return float(np.exp(lo + (hi - lo) * x))
+
+
+def _tinted(colour: Any, gains: np.ndarray) -> list[float]:
+    return [float(v) for v in np.clip(np.asarray(colour, dtype=np.float64) * gains, 0.0, 1.0)]
+
+
+def _redraw_material(m: dict[str, Any], config: LookRandomisation, u: np.ndarray) -> None:
+    """Redraw one material (a ``model_dump`` dict) in place from its six uniforms."""
+    gains = np.array([_log_uniform(config.colour_gain_range, x) for x in u[0:3]])
+    gains *= _log_uniform(config.brightness_range, u[3])
+    for key in ("color", "color2", "pattern_color"):
+        if m.get(key) is not None:
+            m[key] = _tinted(m[key], gains)
+    m["variation"] = min(1.0, m["variation"] * _uniform(config.variation_scale_range, u[4]))
+    m["scale_m"] = m["scale_m"] * _log_uniform(config.texture_scale_range, u[5])
+
+
+def _materials(node: Any) -> list[dict[str, Any]]:
+    """Every material dict under ``node`` (a ``model_dump``), depth first in key order."""
+    found: list[dict[str, Any]] = []
+    if isinstance(node, dict):
+        if "color" in node and "variation" in node and "scale_m" in node:
+            found.append(node)
+        else:
+            for value in node.values():
+                found.extend(_materials(value))
+    elif isinstance(node, list):
+        for value in node:
+            found.extend(_materials(value))
+    return found
+
+
+_GREY = {"variation": 0.35, "scale_m": 0.3, "octaves": 4}
+
+
+def randomise_look(domain: DomainConfig, config: LookRandomisation, seed: int) -> DomainConfig:
+    """``domain`` with its materials, light, sky and roadside content redrawn from
+    ``default_rng([seed, 8])`` (see the module docstring). The same seed gives the same look."""
+    rng = np.random.default_rng([int(seed), 8])
+    d = domain.model_dump()
+    # Roadside content first, so that added objects are tinted like the others.
+    extra = rng.random(6)
+    if d["trees"]["per_100m"] == 0 and extra[0] < config.extra_content_probability:
+        d["trees"]["per_100m"] = _uniform(config.extra_density_per_100m, extra[1])
+        d["trees"]["bark"] = {**_GREY, "color": [0.3, 0.3, 0.3], "scale_m": 0.1}
+        d["trees"]["foliage"] = {**_GREY, "color": [0.3, 0.3, 0.3], "color2": [0.4, 0.4, 0.4]}
+    if d["boulders"]["per_100m"] == 0 and extra[2] < config.extra_content_probability:
+        d["boulders"]["per_100m"] = _uniform(config.extra_density_per_100m, extra[3])
+        d["boulders"]["material"] = {**_GREY, "color": [0.45, 0.45, 0.45], "scale_m": 0.2}
+    if not d["walls"]["enabled"] and extra[4] < config.extra_content_probability:
+        d["walls"]["enabled"] = True
+        d["walls"]["material"] = {**_GREY, "color": [0.5, 0.5, 0.5], "scale_m": 0.5}
+    for material in _materials({k: v for k, v in d.items() if k not in ("lighting", "sky")}):
+        _redraw_material(material, config, rng.random(6))
+    u = rng.random(13)
+    light = d["lighting"]
+    light["sun_elevation_deg"] = _uniform(config.sun_elevation_deg_range, u[0])
+    light["sun_azimuth_deg"] = 360.0 * float(u[1])
+    light["sun_intensity"] = light["sun_intensity"] * _uniform(config.sun_scale_range, u[2])
+    light["ambient"] = light["ambient"] * _log_uniform(config.ambient_scale_range, u[3])
+    light["fog_distance_m"] = light["fog_distance_m"] * _log_uniform(config.fog_scale_range, u[4])
+    sky_gains = np.array([_log_uniform(config.sky_gain_range, x) for x in u[5:8]])
+    sky = d["sky"]
+    for key in ("zenith_color", "horizon_color", "cloud_color"):
+        sky[key] = _tinted(sky[key], sky_gains)
+    light["fog_color"] = _tinted(light["fog_color"], sky_gains)
+    sky["cloudiness"] = _uniform(config.cloudiness_range, u[8])
+    return DomainConfig.model_validate(d)
+
+
+@dataclass(frozen=True)
 class DomainRandomisation:
-    """What to randomise: ``image`` per frame, ``camera`` and ``layout`` per sequence (``None``:
-    nothing)."""
+    """What to randomise: ``image`` per frame, ``camera``, ``layout`` and ``look`` per sequence
+    (``None``: nothing)."""
 
     image: Randomisation | None = None
     camera: CameraRandomisation | None = None
     name: str = field(default="custom", compare=False)
     layout: LayoutRandomisation | None = None
+    look: LookRandomisation | None = None
 
     @property
     def enabled(self) -> bool:
         return (
             self.camera is not None
             or self.layout is not None
+            or self.look is not None
             or (self.image is not None and self.image.enabled)
         )
 
@@ -403,6 +543,7 @@ class DomainRandomisation:
             "image": None if self.image is None else asdict(self.image),
             "camera": None if self.camera is None else asdict(self.camera),
             "layout": None if self.layout is None else asdict(self.layout),
+            "look": None if self.look is None else asdict(self.look),
         }
 
 
@@ -426,12 +567,19 @@ PRESETS: dict[str, DomainRandomisation] = {
         layout=LayoutRandomisation(),
         name="full-layout",
     ),
+    "full-look": DomainRandomisation(
+        image=_PHOTOMETRIC,
+        camera=CameraRandomisation(),
+        layout=LayoutRandomisation(),
+        look=LookRandomisation(),
+        name="full-look",
+    ),
 }
 
 
 def preset(name: str) -> DomainRandomisation:
-    """A named preset: ``none``, ``photometric``, ``full`` or ``full-layout`` (see the module
-    docstring)."""
+    """A named preset: ``none``, ``photometric``, ``full``, ``full-layout`` or ``full-look`` (see
+    the module docstring)."""
     if name not in PRESETS:
         raise ValueError(f"unknown randomisation preset {name!r}; choose from {', '.join(PRESETS)}")
     return PRESETS[name]

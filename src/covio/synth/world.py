@@ -16,6 +16,7 @@ from covio.synth.randomise import (
     randomise_camera,
     randomise_image,
     randomise_layout,
+    randomise_look,
 )
 from covio.synth.render import render_view
 from covio.synth.scene import build_scene
@@ -45,7 +46,8 @@ class SyntheticSequence(Sequence):
         randomisation: domain randomisation (:mod:`covio.synth.randomise`): its ``camera``
             replaces the domain's camera height, pitch and field of view with values drawn from
             ``seed`` (``self.config`` is the drawn domain), its ``layout`` scales every lateral
-            distance of the scene by a factor drawn from ``seed``; its ``image`` randomises
+            distance of the scene by a factor drawn from ``seed``, its ``look`` redraws the
+            materials, light, sky and roadside objects from ``seed``; its ``image`` randomises
             each rendered frame (generator ``[seed, 5, index]``). ``None``: none of them.
         drive: a drive preset (:mod:`covio.synth.drives`: a built-in name, a YAML path or a
             :class:`DrivePreset`) that replaces the domain's own drive settings; ``None``: the
@@ -81,6 +83,8 @@ class SyntheticSequence(Sequence):
             self.config = randomise_camera(self.config, randomisation.camera, int(seed))
         if randomisation is not None and randomisation.layout is not None:
             self.config = randomise_layout(self.config, randomisation.layout, int(seed))
+        if randomisation is not None and randomisation.look is not None:
+            self.config = randomise_look(self.config, randomisation.look, int(seed))
         self.frames = int(frames)
         self.height, self.width, self.seed = int(height), int(width), int(seed)
         rate = self.config.camera.rate_hz
