@@ -434,3 +434,15 @@ def test_builtin_specs_load_and_smoke_is_all_five() -> None:
     assert configs["centred N=25"].similarity_rule == "centred"
     assert configs["diversity N=25"].similarity_rule == "paper"
     assert load_spec("batch-size", {"frames": 7}).sequences[0].endswith(":frames=7")
+
+
+def test_with_experts_the_after_all_rows_name_the_expert_they_ran(
+    tmp_path: Path, checkpoint: Path
+) -> None:
+    variants = [{"name": "covio experts", "learner": {"batch_size": 2, "experts": True}}]
+    spec = load_spec(_spec(tmp_path, checkpoint, seeds=[0], variants=variants))
+    assert run_experiment(spec, tmp_path / "out") is not None
+    (after,) = (tmp_path / "out" / "jobs").glob("*/after/*")
+    metrics = _metrics(after)
+    # forest_road was the first deployment: its expert is the nearest to its own look.
+    assert "forest_road" in metrics["expert"] and 0 < metrics["expert_similarity"] <= 1 + 1e-6

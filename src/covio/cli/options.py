@@ -773,6 +773,14 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
         "run writes are it (synchronous learner only; default off: the paper's)",
     )
     g.add_argument(
+        "--experts",
+        action="store_true",
+        help="keep every sequence's final decoder weights as an expert with its mean encoder "
+        "feature; frozen evaluations (an experiment's after-all rows, the transfer matrix) take "
+        "per sequence the expert whose look is nearest (synchronous learner only; default off: "
+        "the paper's)",
+    )
+    g.add_argument(
         "--frozen-depth-stages",
         type=int,
         default=None,
@@ -955,6 +963,7 @@ def learner_config(args: argparse.Namespace) -> OnlineConfig:
             source_decay=args.source_decay,
             generalizer_rate=args.generalizer_rate,
             generalizer_mean=args.generalizer_mean,
+            experts=args.experts,
             current_weight=args.current_weight,
             frozen_depth_stages=_or(args.frozen_depth_stages, d.frozen_depth_stages),
             pose_length=args.pose_length,

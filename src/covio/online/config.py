@@ -131,6 +131,14 @@ class OnlineConfig:
             starts from it and hands on the average of the two, and so on. The rest as with
             ``generalizer_rate``: the fast weights learn and give the poses as in the paper,
             synchronous only, ignored with ``adapt=False``. ``False`` (default): the paper's.
+        experts: beyond the paper: the deployments as experts (parameter isolation,
+            :mod:`covio.online.experts`): each deployment's final fast decoder weights are kept
+            at its hand-on with the mean encoder feature of the triplets it adapted on, and a
+            frozen learner (``adapt=False``: the experiments' "after all" rows, the transfer
+            matrix's evaluations) takes, at each sequence's first kept frame, the expert whose
+            feature is the most similar to that frame's; the learning learner's own output is
+            the paper's. Synchronous only. ``False`` (default): the paper's.
+        max_experts: the most experts kept (``experts``); one more merges the two most alike.
         current_weight: beyond the paper: the current triplet's share of the batch's loss, the
             other rows (replay samples, and the asynchronous learner's caught-up triplets)
             sharing the rest equally (``0.5`` with ``b = 3``: the current triplet 1/2, each
@@ -183,6 +191,8 @@ class OnlineConfig:
     source_decay: float = 0.0
     generalizer_rate: float = 0.0
     generalizer_mean: bool = False
+    experts: bool = False
+    max_experts: int = 8
     current_weight: float | Literal["equal"] | None = None
     frozen_depth_stages: int = 0
     pose_length: PoseLength = "posenet"
@@ -208,6 +218,11 @@ class OnlineConfig:
             raise ValueError(
                 "generalizer_mean and generalizer_rate > 0 are two generalizers: choose one"
             )
+        if not isinstance(self.experts, bool):
+            raise ValueError(f"experts must be a bool, got {self.experts!r}")
+        m = self.max_experts
+        if isinstance(m, bool) or not isinstance(m, int) or m < 1:
+            raise ValueError(f"max_experts must be an integer >= 1, got {m!r}")
         if self.baseline is not None and self.baseline not in BASELINES:
             raise ValueError(
                 f"baseline: expected one of {BASELINES} or None, got {self.baseline!r}"

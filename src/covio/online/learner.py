@@ -34,6 +34,7 @@ from covio.online.compose import (
 )
 from covio.online.config import OnlineConfig
 from covio.online.cycles import UpdateCycles, predict_pose
+from covio.online.experts import ExpertBank
 from covio.online.result import StepResult
 from covio.online.triplet import (
     GatedTriplet,
@@ -95,6 +96,8 @@ class Learner:
         config: OnlineConfig = OnlineConfig(),  # noqa: B008 (frozen: immutable)
         buffer: ReplayBuffer | None = None,
         device: str | torch.device | None = None,
+        *,
+        experts: ExpertBank | None = None,
     ) -> None:
         self.nets = networks
         self.config = config
@@ -124,6 +127,16 @@ class Learner:
         )
         self.generalizer_folds = 0
         self.generalizer_folded_at = 0
+        # ``experts``: the deployments' final weights (shared with the learner that made them
+        # where given); a frozen learner keeps the weights its chosen expert replaced in
+        # ``_home`` until its next hand-on.
+        self.experts = (
+            experts
+            if experts is not None
+            else (ExpertBank(config.max_experts) if config.experts else None)
+        )
+        self._home: list[Tensor] | None = None
+        self.expert_used: tuple[str, float] | None = None
         self.optimizer = torch.optim.Adam(self.parameters, lr=config.learning_rate)
         self.scaler = grad_scaler(config.precision, self.device)
         self.buffer = buffer if buffer is not None else config.make_buffer()
@@ -156,10 +169,18 @@ class Learner:
         fast learning weights take the generalizer's, what a deployment hands on (the
         optimiser's moments stay); call it before the networks are used frozen. With the
         mean, a deployment that made updates since the last hand-on is first taken into it
-        (its fast weights weighing ``1 / deployments``). Without one: nothing."""
+        (its fast weights weighing ``1 / deployments``). With ``config.experts`` a learning
+        learner first keeps the deployment's fast weights as an expert, and a frozen one puts
+        back the weights its chosen expert replaced. Without any of them: nothing."""
+        params = cast(list[Tensor], self.parameters)
+        if self._home is not None:  # a frozen learner: the weights its expert replaced
+            with torch.no_grad():
+                torch._foreach_copy_(params, self._home)
+            self._home = None
+        if self.experts is not None and self.config.adapt:
+            self.experts.take_in(self.sequence_name, params)
         if self.generalizer is None:
             return
-        params = cast(list[Tensor], self.parameters)
         with torch.no_grad():
             if self.config.generalizer_mean and self.updates > self.generalizer_folded_at:
                 self.generalizer_folds += 1
@@ -215,6 +236,8 @@ class Learner:
         seconds = {"prepare": time.perf_counter() - start}
         if len(self._history) == 1:
             pose = np.eye(4)
+            if not self.config.adapt and self.experts is not None and len(self.experts) > 0:
+                self._choose_expert(kept)
         elif self.config.baseline is not None:
             pose = self._baseline_pose(kept, rotation)
         elif len(self._history) == 2 or not self.config.adapt:
@@ -240,6 +263,20 @@ class Learner:
         seconds["total"] = time.perf_counter() - start
         result.seconds = seconds
         return result
+
+    def _choose_expert(self, kept: KeptFrame) -> None:
+        """A frozen learner's choice at a sequence's first kept frame: the expert nearest to
+        the frame's encoder feature goes into the networks (the replaced weights kept)."""
+        assert self.experts is not None
+        with torch.no_grad(), self._autocast():
+            maps = self.nets.depth_encoder(kept.tensor[None])
+        expert, similarity = self.experts.nearest(buffer_feature(maps[-1].float())[0])
+        params = cast(list[Tensor], self.parameters)
+        with torch.no_grad():
+            if self._home is None:
+                self._home = [p.detach().clone() for p in params]
+            torch._foreach_copy_(params, [w.to(self.device) for w in expert.weights])
+        self.expert_used = (expert.name, similarity)
 
     def adapt_triplet(
         self,
@@ -434,8 +471,12 @@ class Learner:
         with torch.no_grad(), self._autocast():
             current_depth_features = self.nets.depth_encoder(current.images[:, 1])
         samples: list[ReplaySample] = []
+        if cfg.uses_replay or self.experts is not None:
+            pooled = buffer_feature(current_depth_features[-1].float())[0]
+            if self.experts is not None:
+                self.experts.observe(pooled)
         if cfg.uses_replay:
-            feature = buffer_feature(current_depth_features[-1].float())[0].cpu().numpy()
+            feature = pooled.cpu().numpy()
             sample = triplet_sample(self._history, key, feature, self.sequence_name)
             samples = offer_and_draw(self.buffer, sample, cfg.batch_size - 1, result)
         replay = (

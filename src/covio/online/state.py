@@ -38,6 +38,7 @@ from covio.data.frame import Frame
 from covio.data.gating import DistanceGate
 from covio.errors import CovioError
 from covio.io import atomic_write_bytes
+from covio.online.experts import ExpertBank, ExpertStateError
 from covio.online.triplet import KeptFrame
 from covio.replay import ReplayBuffer
 
@@ -71,6 +72,7 @@ class LearnerFields(Protocol):
     generalizer_folds: int
     generalizer_folded_at: int
     parameters: list[torch.nn.Parameter]
+    experts: ExpertBank | None
 
 
 __all__ = [
@@ -181,6 +183,9 @@ def learner_state(learner: LearnerFields) -> dict[str, Any]:
             # when the last was taken in (absent from states written before it existed: 0, 0).
             "generalizer_folds": learner.generalizer_folds,
             "generalizer_folded_at": learner.generalizer_folded_at,
+            # ``experts``: the deployments kept as experts and the current one's running
+            # feature sum (absent from states written before they existed: none).
+            "experts": None if learner.experts is None else learner.experts.state(),
         },
         "",
     )
@@ -199,6 +204,13 @@ def restore_learner(
         )
     generalizer = _checked_generalizer(learner, state.get("generalizer"))  # before any change
     folds, folded_at = _checked_folds(state)
+    experts = None
+    if learner.experts is not None and state.get("experts") is not None:
+        experts = ExpertBank(learner.experts.max_experts)
+        try:  # checked into a new bank: nothing changes when it fails
+            experts.load_state(state["experts"], [tuple(p.shape) for p in learner.parameters])
+        except ExpertStateError as error:
+            raise LearnerStateError(str(error)) from None
     learner.nets.depth_decoder.load_state_dict(state["depth_decoder"])
     learner.nets.pose_decoder.load_state_dict(state["pose_decoder"])
     learner.optimizer.load_state_dict(state["optimizer"])
@@ -236,6 +248,10 @@ def restore_learner(
     if state.get("last_estimate") is not None:
         learner._last_estimate = np.asarray(_numpy(state["last_estimate"]), dtype=np.float64)
     learner.generalizer_folds, learner.generalizer_folded_at = folds, folded_at
+    if experts is not None and learner.experts is not None:
+        learner.experts.experts = experts.experts
+        learner.experts.feature_sum = experts.feature_sum
+        learner.experts.feature_count = experts.feature_count
     pending = None  # a frozen learner of a mean whose last deployment is not yet taken in
     if bool(state.get("config", {}).get("generalizer_mean")) and learner.updates > folded_at:
         pending = 1.0 / (folds + 1)

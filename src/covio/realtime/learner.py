@@ -79,6 +79,12 @@ def check_no_generalizer(online: OnlineConfig) -> None:
     (:attr:`OnlineConfig.generalizer_rate`, :attr:`OnlineConfig.generalizer_mean`): it hands
     its fast weights to the predictor. A :class:`ValueError` naming the option where a learning
     ``online`` asks for one."""
+    if online.adapt and online.experts:
+        raise ValueError(
+            "--experts (experts): the deployments as experts are the synchronous learner's "
+            "(covio adapt, covio run without --async); the asynchronous learner hands its fast "
+            "weights to the predictor: drop the option"
+        )
     if online.adapt and online.has_generalizer:
         option = (
             "--generalizer-mean (generalizer_mean)"

@@ -52,7 +52,9 @@ def transfer_matrix(
         open_sequences(specs, nets.config.height, nets.config.width, format, source_options)
     )
     learner = Learner(nets, config, device=device)
-    frozen = Learner(nets, dataclasses.replace(config, adapt=False), device=device)
+    frozen = Learner(  # with ``experts``, it chooses among the learner's per sequence
+        nets, dataclasses.replace(config, adapt=False), device=device, experts=learner.experts
+    )
     steps = [0]
 
     def errors(record: SequenceRecord, metrics: Mapping[str, Any]) -> tuple[float, float]:

@@ -63,11 +63,15 @@ def run_job(job: Job, out: str | Path, *, progress: bool = False) -> Path:
         # The final model, frozen, on every earlier sequence.
         final = Learner.load(folders[-1], load_checkpoint(job.checkpoint))
         final.consolidate()  # with a generalizer, the model a deployment hands on
-        frozen = Learner(final.nets, dataclasses.replace(job.online, adapt=False))
+        frozen = Learner(
+            final.nets, dataclasses.replace(job.online, adapt=False), experts=final.experts
+        )
         opened = run.open(final.nets.config.height, final.nets.config.width)
         for folder, (name, sequence) in zip(folders[:-1], opened[:-1], strict=True):
             record = run_learner_on(frozen, sequence, name)
             extra = {**learner_metrics(final), "frozen_after_all": True}  # the final model's
+            if frozen.expert_used is not None:  # ``experts``: which deployment's weights ran
+                extra["expert"], extra["expert_similarity"] = frozen.expert_used
             metrics = sequence_metrics(record, job.lengths_m, extra)
             write_sequence_folder(directory / "after", folder.name, record, metrics)
     done = {**job.to_dict(), "provenance": _provenance(job.checkpoint)}
