@@ -1,0 +1,20 @@
+# Issue 25, round 9's confirmation (RULE.md "Round 9"), written before round 9 ran; it runs only
+# if round 9's candidate meets the rule on seeds 7-11. New seeds 12-16 (written for round 5,
+# never run; for a later session: 20 jobs do not fit beside round 9 in one); every mode with
+# the IMU length.
+name: retention-confirm9
+description: 'round 9 confirmation, seeds 12-16: only-source, no-replay, the paper''s CoVIO and round 9''s candidate, IMU length'
+table: continual
+checkpoint: shipped
+sequences:
+  - synth:night_city:seed=11:frames=120
+  - synth:forest_road:seed=12:frames=120
+seeds: [12, 13, 14, 15, 16]
+lengths_m: [10, 20, 30, 40]
+learner: {batch_size: 3, update_cycles: 5, pose_length: imu}
+threads: 1
+variants:
+  - {name: only-source, mode: only-source}
+  - {name: no-replay, mode: no-replay}
+  - {name: covio, mode: covio}
+  - {name: covio N=25 centred reservoir current 0.75 experts, mode: covio, learner: {current_weight: 0.75, experts: true, replay: {max_size: 25, similarity_rule: centred, policy: reservoir}}}
