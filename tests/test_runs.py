@@ -9,7 +9,6 @@ import dataclasses
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -359,13 +358,15 @@ def test_sequence_specs_parse_and_open() -> None:
 
 
 # ---------------------------------------------------------------- the commands
-def _covio(*argv: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "covio.cli", *argv],
-        capture_output=True,
-        text=True,
-        env={"OMP_NUM_THREADS": "1", "PATH": "/usr/bin:/bin"},
-    )
+def _covio(capsys: pytest.CaptureFixture[str], *argv: str) -> subprocess.CompletedProcess[str]:
+    """``covio ARGV`` in this process (a subprocess would spend most of the test importing
+    torch): its exit status and what it wrote, as a finished process's."""
+    from covio.cli import main
+
+    capsys.readouterr()
+    status = main(list(argv))
+    out, err = capsys.readouterr()
+    return subprocess.CompletedProcess(["covio", *argv], status, out, err)
 
 
 @pytest.fixture
@@ -382,7 +383,7 @@ def truncated_kitti(tmp_path: Path) -> Path:
 
 @pytest.mark.slow
 def test_adapt_skip_bad_frames_skips_and_counts_the_frame(
-    networks: Networks, truncated_kitti: Path, tmp_path: Path
+    networks: Networks, truncated_kitti: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     ckpt = save_checkpoint(networks, tmp_path / "ckpt")
     base = [
@@ -395,10 +396,12 @@ def test_adapt_skip_bad_frames_skips_and_counts_the_frame(
         "1",
         "--no-progress",
     ]
-    failed = _covio(*base, "--out", str(tmp_path / "a"), str(truncated_kitti))
+    failed = _covio(capsys, *base, "--out", str(tmp_path / "a"), str(truncated_kitti))
     assert failed.returncode == 1 and "Traceback" not in failed.stderr
     assert "000003.png" in failed.stderr and "frame 3" in failed.stderr
-    done = _covio(*base, "--out", str(tmp_path / "b"), "--skip-bad-frames", str(truncated_kitti))
+    done = _covio(
+        capsys, *base, "--out", str(tmp_path / "b"), "--skip-bad-frames", str(truncated_kitti)
+    )
     assert done.returncode == 0, done.stderr
     assert "1 unreadable skipped" in done.stdout
     (folder,) = [p for p in (tmp_path / "b").iterdir() if p.name.startswith("00_")]
@@ -410,12 +413,14 @@ def test_adapt_skip_bad_frames_skips_and_counts_the_frame(
 
 
 @pytest.mark.slow
-def test_run_without_async_is_the_resumable_adapt_run(networks: Networks, tmp_path: Path) -> None:
+def test_run_without_async_is_the_resumable_adapt_run(
+    networks: Networks, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     ckpt = save_checkpoint(networks, tmp_path / "ckpt")
     common = ["--checkpoint", str(ckpt), "--update-cycles", "1", "--lengths", "1", "--no-weights"]
     seq = "synth:forest_road:seed=1:frames=5"
-    adapt = _covio("adapt", *common, "--no-progress", "--out", str(tmp_path / "a"), seq)
-    run = _covio("run", *common, "--out", str(tmp_path / "r"), seq)
+    adapt = _covio(capsys, "adapt", *common, "--no-progress", "--out", str(tmp_path / "a"), seq)
+    run = _covio(capsys, "run", *common, "--out", str(tmp_path / "r"), seq)
     assert adapt.returncode == 0 and run.returncode == 0, run.stderr
     for name in ("trajectory_kitti.txt", "gt_kitti.txt"):
         a = (tmp_path / "a" / "00_forest_road_s1" / name).read_text()
