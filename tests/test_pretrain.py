@@ -303,10 +303,10 @@ def test_randomisation_off_is_bit_identical_and_on_trains(one_epoch: Run, tmp_pa
         PretrainConfig(randomisation="strong")
 
 
-def test_source_sequences_get_the_preset_s_camera_and_layout() -> None:
+def test_source_sequences_get_the_preset_s_camera_layout_and_look() -> None:
     from covio.pretrain import synthetic_sequences
     from covio.synth import load_domain
-    from covio.synth.randomise import preset, randomise_camera, randomise_layout
+    from covio.synth.randomise import preset, randomise_camera, randomise_layout, randomise_look
 
     def configs(name: str | None) -> list:
         config = dataclasses.replace(TINY, randomisation=name, domains=["sunny_city"], seeds=[4, 5])
@@ -322,6 +322,11 @@ def test_source_sequences_get_the_preset_s_camera_and_layout() -> None:
         for s in (4, 5)
     ]
     assert [c.road.width_m for c in layout] != [c.road.width_m for c in full]
+    look = preset("full-look").look
+    assert look is not None
+    assert configs("full-look") == [
+        randomise_look(c, look, s) for c, s in zip(layout, (4, 5), strict=True)
+    ]
 
 
 def test_randomisation_draws_once_per_triplet_noise_per_frame() -> None:
