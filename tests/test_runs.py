@@ -8,7 +8,6 @@ import copy
 import dataclasses
 import json
 import math
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +32,7 @@ from covio.runs import (
 )
 from covio.specs import open_sequences, parse_synthetic_spec
 from covio.synth import SyntheticSequence
+from helpers.cli import run_covio
 
 H = W = 64
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -358,17 +358,6 @@ def test_sequence_specs_parse_and_open() -> None:
 
 
 # ---------------------------------------------------------------- the commands
-def _covio(capsys: pytest.CaptureFixture[str], *argv: str) -> subprocess.CompletedProcess[str]:
-    """``covio ARGV`` in this process (a subprocess would spend most of the test importing
-    torch): its exit status and what it wrote, as a finished process's."""
-    from covio.cli import main
-
-    capsys.readouterr()
-    status = main(list(argv))
-    out, err = capsys.readouterr()
-    return subprocess.CompletedProcess(["covio", *argv], status, out, err)
-
-
 @pytest.fixture
 def truncated_kitti(tmp_path: Path) -> Path:
     """A 6-frame KITTI-layout sequence ``00`` (with times, IMU and poses) whose frame 3 is a
@@ -396,10 +385,10 @@ def test_adapt_skip_bad_frames_skips_and_counts_the_frame(
         "1",
         "--no-progress",
     ]
-    failed = _covio(capsys, *base, "--out", str(tmp_path / "a"), str(truncated_kitti))
+    failed = run_covio(capsys, *base, "--out", str(tmp_path / "a"), str(truncated_kitti))
     assert failed.returncode == 1 and "Traceback" not in failed.stderr
     assert "000003.png" in failed.stderr and "frame 3" in failed.stderr
-    done = _covio(
+    done = run_covio(
         capsys, *base, "--out", str(tmp_path / "b"), "--skip-bad-frames", str(truncated_kitti)
     )
     assert done.returncode == 0, done.stderr
@@ -419,8 +408,8 @@ def test_run_without_async_is_the_resumable_adapt_run(
     ckpt = save_checkpoint(networks, tmp_path / "ckpt")
     common = ["--checkpoint", str(ckpt), "--update-cycles", "1", "--lengths", "1", "--no-weights"]
     seq = "synth:forest_road:seed=1:frames=5"
-    adapt = _covio(capsys, "adapt", *common, "--no-progress", "--out", str(tmp_path / "a"), seq)
-    run = _covio(capsys, "run", *common, "--out", str(tmp_path / "r"), seq)
+    adapt = run_covio(capsys, "adapt", *common, "--no-progress", "--out", str(tmp_path / "a"), seq)
+    run = run_covio(capsys, "run", *common, "--out", str(tmp_path / "r"), seq)
     assert adapt.returncode == 0 and run.returncode == 0, run.stderr
     for name in ("trajectory_kitti.txt", "gt_kitti.txt"):
         a = (tmp_path / "a" / "00_forest_road_s1" / name).read_text()

@@ -10,14 +10,14 @@ import json
 import os
 import socket
 import struct
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+
+from helpers.cli import run_covio
 
 pytest.importorskip("foxglove")
 mcap_reader = pytest.importorskip("mcap.reader")
@@ -270,20 +270,16 @@ def test_with_nobody_watching_the_view_runs_no_depth_pass_and_a_late_client_sees
         assert view.depth_images == FRAMES  # the depth topic has a subscriber
 
 
-@pytest.mark.slow  # two covio processes
-def test_covio_adapt_and_run_async_record_an_mcap_file(networks: Networks, tmp_path: Path) -> None:
+@pytest.mark.slow  # the async run spawns its learner process
+def test_covio_adapt_and_run_async_record_an_mcap_file(
+    networks: Networks, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     checkpoint = save_checkpoint(networks, tmp_path / "model")
     common = [SPEC, "--checkpoint", str(checkpoint), "--update-cycles", "1", "--no-weights"]
     for command, extra in (("adapt", ["--no-progress"]), ("run", ["--async", "--rate-hz", "20"])):
         recording = tmp_path / f"{command}.mcap"
         view = ["--out", str(tmp_path / command), "--viewer", "0", "--mcap", str(recording)]
-        done = subprocess.run(
-            [sys.executable, "-m", "covio.cli", command, *common, *extra, *view],
-            capture_output=True,
-            text=True,
-            timeout=300,
-            env={**os.environ, "OMP_NUM_THREADS": "1"},
-        )
+        done = run_covio(capsys, command, *common, *extra, *view)
         assert done.returncode == 0, done.stderr
         assert "live view: ws://127.0.0.1:" in done.stdout
         counts = _mcap_counts(recording)
