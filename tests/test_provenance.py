@@ -7,7 +7,7 @@ import subprocess
 
 import pytest
 
-from covio.provenance import cpu_description, file_sha256, git_commit, provenance
+from covio.provenance import cpu_description, file_sha256, git_commit, machine_text, provenance
 
 
 def test_file_sha256_is_the_standard_digest(tmp_path):
@@ -16,15 +16,29 @@ def test_file_sha256_is_the_standard_digest(tmp_path):
     assert file_sha256(path) == ("ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad")
 
 
-def test_cpu_description_reads_name_and_flags(tmp_path):
+def test_cpu_description_reads_name_family_and_flags(tmp_path):
     info = tmp_path / "cpuinfo"
-    info.write_text(
-        "processor\t: 0\nmodel name\t: Example CPU 9000\nflags\t\t: fpu avx512f amx_bf16\n\n"
-        "processor\t: 1\nmodel name\t: Example CPU 9000\nflags\t\t: fpu avx512f amx_bf16\n"
+    core = (
+        "vendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n"
+        "model name\t: AMD EPYC\nstepping\t: 1\nflags\t\t: fpu avx512f amx_bf16\n"
     )
+    info.write_text(f"processor\t: 0\n{core}\nprocessor\t: 1\n{core}")
     cpu = cpu_description(info)
-    assert cpu["model"] == "Example CPU 9000"
+    assert (cpu["model"], cpu["vendor"]) == ("AMD EPYC", "AuthenticAMD")
+    assert (cpu["family"], cpu["model_number"], cpu["stepping"]) == (26, 2, 1)
     assert (cpu["amx_bf16"], cpu["avx512f"], cpu["avx512_bf16"]) == (True, True, False)
+    line = machine_text({**cpu, "logical_cpus": 2, "host": "vm"})
+    assert line == "AMD EPYC (family 26 model 2, 2 CPUs, AVX-512 yes, AMX-BF16 yes, host vm)"
+
+
+def test_machine_text_of_an_older_record_leaves_out_what_it_does_not_hold():
+    old = {"model": "AMD EPYC", "logical_cpus": 2, "amx_bf16": False, "host": "vm"}
+    assert machine_text(old) == "AMD EPYC (2 CPUs, AMX-BF16 no, host vm)"
+
+
+def test_cpu_description_of_an_unreadable_cpuinfo_names_no_family(tmp_path):
+    cpu = cpu_description(tmp_path / "absent")
+    assert cpu["family"] is None and cpu["amx_bf16"] is False
 
 
 def _git(repo, *args):

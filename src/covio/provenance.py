@@ -16,7 +16,7 @@ import subprocess
 from pathlib import Path
 from typing import Any
 
-__all__ = ["cpu_description", "file_sha256", "git_commit", "provenance"]
+__all__ = ["cpu_description", "file_sha256", "git_commit", "machine_text", "provenance"]
 
 _REPO = Path(__file__).resolve().parents[2]
 
@@ -54,26 +54,60 @@ def git_commit(repo: str | Path = _REPO) -> dict[str, Any]:
 
 
 def cpu_description(cpuinfo: str | Path = "/proc/cpuinfo") -> dict[str, Any]:
-    """The CPU's model name, logical CPU count and the matrix/vector features that change
-    covio's speed (``amx_bf16``, ``avx512f``, ``avx512_bf16``), read from ``cpuinfo``."""
+    """The CPU's model name, vendor, family and model numbers, logical CPU count and the
+    matrix/vector features that change covio's speed and digits (``amx_bf16``, ``avx512f``,
+    ``avx512_bf16``), read from ``cpuinfo``.
+
+    The family and model numbers tell apart CPUs that a virtual machine names alike (``AMD
+    EPYC`` is family 23 on a Zen 2, 26 on a Zen 5); the same run gives other digits on each,
+    since the loss kernels are compiled for the CPU at hand."""
     name = platform.processor() or platform.machine()
     flags: set[str] = set()
+    first: dict[str, str] = {}
     try:
         for line in Path(cpuinfo).read_text().splitlines():
             key, _, value = line.partition(":")
-            if key.strip() == "model name":
-                name = value.strip()
-            elif key.strip() == "flags" and not flags:
+            key = key.strip()
+            if key == "flags" and not flags:
                 flags = set(value.split())
+            elif key in ("model name", "vendor_id", "cpu family", "model", "stepping"):
+                first.setdefault(key, value.strip())
     except OSError:
         pass
+
+    def number(key: str) -> int | None:
+        value = first.get(key, "")
+        return int(value) if value.isdigit() else None
+
     return {
-        "model": name,
+        "model": first.get("model name", name),
+        "vendor": first.get("vendor_id"),
+        "family": number("cpu family"),
+        "model_number": number("model"),
+        "stepping": number("stepping"),
         "logical_cpus": os.cpu_count(),
         "amx_bf16": "amx_bf16" in flags,
         "avx512f": "avx512f" in flags,
         "avx512_bf16": "avx512_bf16" in flags,
     }
+
+
+def machine_text(machine: dict[str, Any]) -> str:
+    """One line naming a record's machine: ``AMD EPYC (family 26 model 2, 2 CPUs, AVX-512 yes,
+    AMX-BF16 no, host vm)``; what an older record does not hold is left out."""
+
+    def yes(key: str) -> str:
+        return "yes" if machine.get(key) else "no"
+
+    parts = []
+    if machine.get("family") is not None:
+        parts.append(f"family {machine['family']} model {machine.get('model_number')}")
+    parts.append(f"{machine.get('logical_cpus')} CPUs")
+    if "avx512f" in machine:
+        parts.append(f"AVX-512 {yes('avx512f')}")
+    parts.append(f"AMX-BF16 {yes('amx_bf16')}")
+    parts.append(f"host {machine.get('host')}")
+    return f"{machine.get('model')} ({', '.join(parts)})"
 
 
 def _model_path(model: str | Path) -> Path:

@@ -15,6 +15,7 @@ from covio.evaluation.continual import TransferMatrix, adaptation_quality, reten
 from covio.evaluation.rundir import read_json_object
 from covio.evaluation.tables import SeedTable, experiment_page, provenance_line
 from covio.io import atomic_write_text
+from covio.provenance import machine_text
 from covio.runs.experiment.layout import DONE_FILE, job_dir, job_done
 from covio.runs.experiment.spec import ExperimentSpec, SpecError
 
@@ -178,10 +179,7 @@ def experiment_provenance(spec: ExperimentSpec, out: Path) -> dict[str, Any]:
         commit = f"{code.get('commit')}|{code.get('dirty')}"
         commits.setdefault(commit, {"commit": code.get("commit"), "dirty": code.get("dirty")})
         machine = record.get("machine") or {}
-        text = (
-            f"{machine.get('model')} ({machine.get('logical_cpus')} CPUs, "
-            f"AMX-BF16 {'yes' if machine.get('amx_bf16') else 'no'}, host {machine.get('host')})"
-        )
+        text = machine_text(machine)
         if text not in machines:
             machines.append(text)
         if isinstance(record.get("date"), str):
