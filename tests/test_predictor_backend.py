@@ -299,3 +299,15 @@ def test_the_cli_says_when_it_exports_the_encoder(
         assert "exporting" not in capsys.readouterr().err
     finally:
         logger.handlers[:] = before
+
+
+def test_the_export_benchmark_times_an_export_into_an_empty_cache_then_a_load() -> None:
+    from helpers.scripts import load_script
+
+    bench = load_script(Path(__file__).resolve().parents[1] / "benchmarks" / "onnx_export.py")
+    nets = _nets(0)
+    timing = bench.time_export(nets, threads=1)
+    assert set(timing) == {"first_s", "export_s", "cached_s", "graph_bytes"}
+    # the export is part of the first constructor's time, which the cached load does not pay
+    assert 0 < timing["export_s"] <= timing["first_s"]
+    assert 0 < timing["cached_s"] < timing["first_s"] and timing["graph_bytes"] > 0
