@@ -168,6 +168,23 @@ def test_each_deployment_becomes_an_expert_and_a_frozen_learner_runs_the_nearest
     assert not np.array_equal(got, _poses(plain, drives["forest"], "forest again"))
 
 
+def test_with_a_generalizer_each_expert_is_what_its_deployment_hands_on(networks, drives) -> None:
+    config = dataclasses.replace(EXPERTS, generalizer_rate=0.3)
+    learner = Learner(copy.deepcopy(networks), config)
+    learner.begin_sequence("forest")
+    for i in range(len(drives["forest"])):
+        learner.step(drives["forest"][i], i)
+    fast = _learning(learner)
+    assert learner.updates > 0 and learner.generalizer is not None
+    slow = [g.detach().clone() for g in learner.generalizer]
+    assert not all(torch.equal(a, b) for a, b in zip(fast, slow, strict=True))
+    learner.consolidate()  # the hand-on: the fast weights take the generalizer's
+    assert learner.experts is not None and [e.name for e in learner.experts.experts] == ["forest"]
+    kept = learner.experts.experts[0].weights
+    assert all(torch.equal(a, b) for a, b in zip(kept, slow, strict=True))
+    assert all(torch.equal(a, b) for a, b in zip(_learning(learner), slow, strict=True))
+
+
 def test_a_saved_learner_keeps_its_experts_and_the_deployment_under_way(
     networks, drives, tmp_path
 ) -> None:

@@ -132,8 +132,9 @@ class OnlineConfig:
             ``generalizer_rate``: the fast weights learn and give the poses as in the paper,
             synchronous only, ignored with ``adapt=False``. ``False`` (default): the paper's.
         experts: beyond the paper: the deployments as experts (parameter isolation,
-            :mod:`covio.online.experts`): each deployment's final fast decoder weights are kept
-            at its hand-on with the mean encoder feature of the triplets it adapted on, and a
+            :mod:`covio.online.experts`): the decoder weights each deployment hands on (its
+            final fast weights; with a generalizer, the generalizer's) are kept with the mean
+            encoder feature of the triplets it adapted on, and a
             frozen learner (``adapt=False``: the experiments' "after all" rows, the transfer
             matrix's evaluations) takes, at each sequence's first kept frame, the expert whose
             feature is the most similar to that frame's; the learning learner's own output is

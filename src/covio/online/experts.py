@@ -2,8 +2,10 @@
 
 Parameter isolation against forgetting, chosen by the look, not by a label (in the spirit of
 Expert Gate, Aljundi et al., CVPR 2017, with feature prototypes in place of its autoencoders):
-when a deployment hands on (:meth:`covio.online.Learner.consolidate`), its final fast decoder
-weights are kept as an *expert*, with a *prototype*: the mean of the L2-normalised pooled
+when a deployment hands on (:meth:`covio.online.Learner.consolidate`), the decoder weights it
+hands on (its final fast weights; with a generalizer, the generalizer's at that moment: the
+slow copy of this deployment's learning, before the next deployment moves it) are kept as an
+*expert*, with a *prototype*: the mean of the L2-normalised pooled
 DepthNet-encoder features of the triplets it adapted on (the replay buffer's feature, from the
 frozen encoder), normalised again. A frozen learner (``adapt=False``: the experiments' "after
 all" rows, the transfer matrix's evaluations) then takes, at the first kept frame of each

@@ -170,23 +170,24 @@ class Learner:
         optimiser's moments stay); call it before the networks are used frozen. With the
         mean, a deployment that made updates since the last hand-on is first taken into it
         (its fast weights weighing ``1 / deployments``). With ``config.experts`` a learning
-        learner first keeps the deployment's fast weights as an expert, and a frozen one puts
-        back the weights its chosen expert replaced. Without any of them: nothing."""
+        learner then keeps what the deployment hands on as an expert (its fast weights, or
+        with a generalizer the generalizer's), and a frozen one first puts back the weights
+        its chosen expert replaced. Without any of them: nothing."""
         params = cast(list[Tensor], self.parameters)
         if self._home is not None:  # a frozen learner: the weights its expert replaced
             with torch.no_grad():
                 torch._foreach_copy_(params, self._home)
             self._home = None
+        if self.generalizer is not None:
+            with torch.no_grad():
+                if self.config.generalizer_mean and self.updates > self.generalizer_folded_at:
+                    self.generalizer_folds += 1
+                    torch._foreach_lerp_(self.generalizer, params, 1.0 / self.generalizer_folds)
+                    self.generalizer_folded_at = self.updates
+                torch._foreach_copy_(params, self.generalizer)
         if self.experts is not None and self.config.adapt:
+            # what the deployment hands on: its fast weights, or the generalizer's with one
             self.experts.take_in(self.sequence_name, params)
-        if self.generalizer is None:
-            return
-        with torch.no_grad():
-            if self.config.generalizer_mean and self.updates > self.generalizer_folded_at:
-                self.generalizer_folds += 1
-                torch._foreach_lerp_(self.generalizer, params, 1.0 / self.generalizer_folds)
-                self.generalizer_folded_at = self.updates
-            torch._foreach_copy_(params, self.generalizer)
 
     @property
     def T_world_cam(self) -> np.ndarray:
