@@ -775,7 +775,8 @@ def add_learner_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument(
         "--experts",
         action="store_true",
-        help="keep every sequence's final decoder weights as an expert with its mean encoder "
+        help="keep every sequence's final decoder weights (with a generalizer, the "
+        "generalizer's it hands on) as an expert with its mean encoder "
         "feature; frozen evaluations (an experiment's after-all rows, the transfer matrix) take "
         "per sequence the expert whose look is nearest (synchronous learner only; default off: "
         "the paper's)",
