@@ -328,6 +328,9 @@ def test_seed_table_statistics_and_formats() -> None:
     assert "| row | 3.00 ± 2.00 | 2.00 (1/3) |" in table.to_markdown()
     again = SeedTable.from_dict(json.loads(json.dumps(table.to_dict())))
     np.testing.assert_array_equal(again.values, values)
+    fine = dataclasses.replace(table, values=values / 1000.0, digits=4)
+    assert "| row | 0.0030 ± 0.0020 | 0.0020 (1/3) |" in fine.to_markdown()
+    assert SeedTable.from_dict(json.loads(json.dumps(fine.to_dict()))).digits == 4
     with pytest.raises(ValueError, match="values"):
         SeedTable("t", "x", ("r",), ("a",), (0,), np.zeros((2, 1, 1)))
 
@@ -446,3 +449,43 @@ def test_with_experts_the_after_all_rows_name_the_expert_they_ran(
     metrics = _metrics(after)
     # forest_road was the first deployment: its expert is the nearest to its own look.
     assert "forest_road" in metrics["expert"] and 0 < metrics["expert_similarity"] <= 1 + 1e-6
+
+
+def test_return_pairs_pair_each_return_with_the_first_meeting() -> None:
+    from covio.runs.experiment.collect import return_pairs
+
+    assert return_pairs(["a (1)", "b", "a (2)", "c", "a (3)"]) == [(0, 2), (0, 4)]
+    assert return_pairs(["06 (1)", "01", "06 (2)"]) == [(0, 2)]
+    assert return_pairs(["a (1)", "a (2)", "b"]) == []  # nothing learned in between
+    assert return_pairs(["a (1)", "a (2)", "b", "a (3)"]) == [(0, 3)]
+    assert return_pairs(["a", "b", "c"]) == []
+
+
+@pytest.mark.heavy
+def test_a_return_to_a_domain_gets_its_retention_column(tmp_path: Path, checkpoint: Path) -> None:
+    sequences = [
+        "synth:forest_road:seed=1:frames=6",
+        "synth:snowy_road:seed=2:frames=6",
+        "synth:forest_road:seed=1:frames=6",
+    ]
+    spec = load_spec(_spec(tmp_path, checkpoint, seeds=[0], sequences=sequences))
+    tables = run_experiment(spec, tmp_path / "out")
+    assert tables is not None
+    quality = next(t for t in tables if t.name == "tiny_quality")
+    assert quality.columns[-2:] == ("RQ_trans (return)", "RQ_rot (return)")
+    jobs = tmp_path / "out" / "jobs"
+    for r, variant in enumerate(["only-source", "covio"]):
+        first = _metrics(jobs / f"{variant}__s0" / "00_forest_road_s1")
+        again = _metrics(jobs / f"{variant}__s0" / "02_forest_road_s1")
+        expected = (
+            (first["t_err_percent"] - again["t_err_percent"]) / 100.0,
+            (first["r_err_deg_per_100m"] - again["r_err_deg_per_100m"]) / 180.0,
+        )
+        np.testing.assert_allclose(quality.values[0, r, -2:], expected)
+    # The frozen source meets the same drive the same way: no return cost; CoVIO has learned.
+    np.testing.assert_array_equal(quality.values[0, 0, -2:], 0.0)
+    assert np.all(quality.values[0, 1, -2:] != 0.0)
+    # AQ and RQ are fractions of 100 % or 180°: their Markdown keeps four decimals.
+    cells = (tmp_path / "out" / "tables" / "tiny_quality.md").read_text().splitlines()[4]
+    assert cells.startswith("| only-source | ") and cells.endswith("| 0.0000 | 0.0000 |")
+    # Without a return there is no such column: test_tables_are_the_numbers_of_the_jobs_files.

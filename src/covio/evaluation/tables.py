@@ -63,6 +63,7 @@ class SeedTable:
         provenance: where the numbers came from (an experiment's: the model file's hash, the
             commits, machines and dates of its jobs; :func:`covio.provenance.provenance`),
             written into the JSON and as the Markdown's last line; ``None``: not known.
+        digits: decimals of the Markdown and HTML cells (the JSON keeps every digit).
     """
 
     name: str
@@ -74,6 +75,7 @@ class SeedTable:
     units: str = ""
     lower_is_better: tuple[bool | None, ...] | None = None
     provenance: dict[str, Any] | None = None
+    digits: int = 2
 
     def __post_init__(self) -> None:
         values = np.asarray(self.values, dtype=np.float64)
@@ -104,7 +106,8 @@ class SeedTable:
         return np.where(counts >= 2, np.sqrt(variance), np.nan)
 
     # ------------------------------------------------------------------ formats
-    def cell_text(self, row: int, column: int, digits: int = 2) -> str:
+    def cell_text(self, row: int, column: int, digits: int | None = None) -> str:
+        digits = self.digits if digits is None else digits
         mean, std, count = self.mean[row, column], self.std[row, column], self.counts[row, column]
         if count == 0:
             return "–"
@@ -146,6 +149,7 @@ class SeedTable:
             "values": [plain(v) for v in self.values],
             "lower_is_better": None if self.lower_is_better is None else list(self.lower_is_better),
             **({} if self.provenance is None else {"provenance": self.provenance}),
+            "digits": self.digits,
         }
 
     @classmethod
@@ -168,6 +172,7 @@ class SeedTable:
             units=str(data.get("units", "")),
             lower_is_better=None if better is None else tuple(better),
             provenance=data.get("provenance"),
+            digits=int(data.get("digits", 2)),
         )
 
     def figure_png(self) -> bytes:

@@ -19,7 +19,7 @@ from covio.provenance import machine_text
 from covio.runs.experiment.layout import DONE_FILE, job_dir, job_done
 from covio.runs.experiment.spec import ExperimentSpec, SpecError
 
-__all__ = ["collect_tables", "experiment_provenance", "sequence_labels"]
+__all__ = ["collect_tables", "experiment_provenance", "return_pairs", "sequence_labels"]
 
 
 def _metrics(folder: Path) -> dict[str, Any]:
@@ -68,6 +68,20 @@ def sequence_labels(spec: ExperimentSpec) -> list[str]:
     ]
 
 
+def return_pairs(names: list[str]) -> list[tuple[int, int]]:
+    """``(first, again)`` index pairs of the sequences that meet a domain again after another
+    domain was learned in between: each later meeting is paired with the domain's first one.
+    Labels compare without the ``" (k)"`` that :func:`sequence_labels` adds where they repeat;
+    a domain met twice in a row, with nothing in between, is no return."""
+    bases = [re.sub(r" \(\d+\)$", "", name) for name in names]
+    pairs = []
+    for again, base in enumerate(bases):
+        first = bases.index(base)
+        if first < again and any(other != base for other in bases[first + 1 : again]):
+            pairs.append((first, again))
+    return pairs
+
+
 def _continual_cells(spec: ExperimentSpec, directory: Path) -> tuple[list[str], list[float]]:
     """Column labels and the values of one continual job."""
     online = [_metrics(f) for f in _sequence_folders(directory)]
@@ -103,6 +117,15 @@ def _continual_cells(spec: ExperimentSpec, directory: Path) -> tuple[list[str], 
         rq = retention_quality(with_, without)
     columns += ["AQ_trans", "AQ_rot", "RQ_trans", "RQ_rot"]
     values += [*aq, *rq]
+    returns = return_pairs(names)
+    if returns:  # a domain met again, still learning, after another one (CL-SLAM's setting)
+        rq_return = (float("nan"), float("nan"))
+        first = [(t_online[i], r_online[i]) for i, _ in returns]
+        again = [(t_online[j], r_online[j]) for _, j in returns]
+        if np.all(np.isfinite(first)) and np.all(np.isfinite(again)):
+            rq_return = retention_quality(again, first)
+        columns += ["RQ_trans (return)", "RQ_rot (return)"]
+        values += [*rq_return]
     buffer_columns, buffer_values = _buffer_cells(names, online)
     return columns + buffer_columns, values + buffer_values
 
@@ -227,7 +250,10 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
     units = {
         "t_err": "t_err in %",
         "r_err": "r_err in deg/100 m",
-        "quality": "AQ, RQ: 1 − mean error / (100 % or 180°); RQ > 0: no forgetting",
+        "quality": "AQ: 1 − mean online error / (100 % or 180°); RQ: mean (online error − "
+        "error after all, frozen) over the earlier domains, and RQ (return): mean (online error "
+        "the first time − online error on a return after another domain), both / (100 % or "
+        "180°); RQ ≥ 0: no forgetting",
         "transfer": "percentage points (t_err) / deg per 100 m (r_err); positive is good",
         "scale": "the estimated path's length over the true one's (1: the right scale)",
         "buffer": "frame index (full at), samples (admitted, evicted during the sequence; size "
@@ -253,6 +279,7 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
                 values=table_values,
                 units=units[key],
                 provenance=made_by,
+                digits=4 if key == "quality" else 2,  # AQ and RQ: errors / 100 % or 180°
             )
         )
     for table in tables:
