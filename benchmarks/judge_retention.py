@@ -7,16 +7,18 @@ seeds; eligible only with online t_err ≤ 1.25 × no-replay's on each domain, i
 the default, and issue 25's targets read off the same tables. ``buffer``: the buffer experiment
 (``buffer25.yaml``) → whether the buffer is full within the first domain in every seed, and
 whether the diversity policy retains better than FIFO and reservoir by more than the seeds'
-spread. ``next``: the next round (``next.yaml``, seeds 7–11, every mode with the IMU's length)
-→ RULE.md "Next round": the candidate becomes the default only if it meets conditions (1)–(4),
-and ``--pose-length imu`` alone only if the paper's CoVIO with it meets (1) and (2). Each
-writes its verdict with every number it used and the tables' provenance (model
-sha256, commits, machines, dates).
+spread. ``return``: a revisit experiment (``revisit.yaml``) → night_city's online error the
+first time and on the return, per variant (decides nothing). ``next``: the next round
+(``next.yaml``, seeds 7–11, every mode with the IMU's length) → RULE.md "Next round": the
+candidate becomes the default only if it meets conditions (1)–(4), and ``--pose-length imu``
+alone only if the paper's CoVIO with it meets (1) and (2). Each writes its verdict with every
+number it used and the tables' provenance (model sha256, commits, machines, dates).
 
     .venv/bin/python benchmarks/judge_retention.py select OUT_SELECT [OUT_ROUND2 ...] --out v.json
     .venv/bin/python benchmarks/judge_retention.py confirm OUT_CONFIRM --winner NAME --out v.json
     .venv/bin/python benchmarks/judge_retention.py buffer OUT_BUFFER --out v.json
     .venv/bin/python benchmarks/judge_retention.py next OUT_NEXT --winner NAME --out v.json
+    .venv/bin/python benchmarks/judge_retention.py return OUT_REVISIT --out v.json
 """
 
 from __future__ import annotations
@@ -219,9 +221,32 @@ def buffer(t_err: dict[str, Any], buffers: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def the_return(t_err: dict[str, Any]) -> dict[str, Any]:
+    """RULE.md's return readings on a revisit experiment (``revisit.yaml``: night_city,
+    forest_road, night_city's drive again): per variant, night_city's online t_err the first
+    time and on the return, how many seeds return at most as high, and the return reading of
+    retention, ``mean(first − return) / 100`` (≥ 0: the domain in between cost nothing while
+    learning). Decides nothing."""
+    first_column, again_column = (f"t_err {FIRST} ({k}) (online)" for k in (1, 2))
+    rows: dict[str, Any] = {}
+    for row in t_err["rows"]:
+        first, again = _values(t_err, row, first_column), _values(t_err, row, again_column)
+        rows[row] = {
+            "first": first.tolist(),
+            "return": again.tolist(),
+            "mean_first": float(np.mean(first)),
+            "mean_return": float(np.mean(again)),
+            "std_return": _std(again),
+            "seeds_return_not_higher": int(np.sum(again <= first)),
+            "seeds": len(first),
+            "return_RQ_trans": float(np.mean(first - again) / 100.0),
+        }
+    return {"rows": rows}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("step", choices=["select", "confirm", "buffer", "next"])
+    parser.add_argument("step", choices=["select", "confirm", "buffer", "next", "return"])
     parser.add_argument(
         "experiment",
         type=Path,
@@ -235,6 +260,8 @@ def main() -> int:
     t_err = merge([_table(folder, "t_err") for folder in args.experiment])
     if args.step == "select":
         verdict = select(t_err)
+    elif args.step == "return":
+        verdict = the_return(t_err)
     elif args.step == "buffer":
         verdict = buffer(t_err, merge([_table(folder, "buffer") for folder in args.experiment]))
     else:

@@ -182,3 +182,20 @@ def test_buffer_rule_by_hand() -> None:
     verdict = judge.buffer(*_buffer_tables(after, full))
     assert verdict["diversity_retains_better"] is True
     assert verdict["full_within_first_domain"] is False
+
+
+def test_the_return_reads_the_first_meeting_against_the_return() -> None:
+    columns = (
+        "t_err night_city (1) (online)",
+        "t_err forest_road (online)",
+        "t_err night_city (2) (online)",
+    )
+    values = np.array([[[2.0, 3.0, 2.0], [1.0, 1.5, 0.5]], [[4.0, 3.0, 4.0], [1.0, 1.5, 1.5]]])
+    table = SeedTable("t", "t", ("only-source", "covio"), columns, (0, 1), values)
+    verdict = _module().the_return(json.loads(json.dumps(table.to_dict())))
+    only, covio = verdict["rows"]["only-source"], verdict["rows"]["covio"]
+    assert only["return_RQ_trans"] == 0.0 and only["seeds_return_not_higher"] == 2
+    assert covio["mean_first"] == 1.0 and covio["mean_return"] == 1.0
+    assert covio["seeds_return_not_higher"] == 1  # 0.5 <= 1.0, 1.5 > 1.0
+    assert covio["return_RQ_trans"] == pytest.approx(0.0)  # (0.5 - 0.5) / 2 / 100
+    assert covio["std_return"] == pytest.approx(np.std([0.5, 1.5], ddof=1))
