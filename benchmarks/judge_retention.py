@@ -221,16 +221,23 @@ def buffer(t_err: dict[str, Any], buffers: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def the_return(t_err: dict[str, Any]) -> dict[str, Any]:
+def the_return(t_err: dict[str, Any], quality: dict[str, Any] | None = None) -> dict[str, Any]:
     """RULE.md's return readings on a revisit experiment (``revisit.yaml``: night_city,
     forest_road, night_city's drive again): per variant, night_city's online t_err the first
     time and on the return, how many seeds return at most as high, and the return reading of
-    retention, ``mean(first − return) / 100`` (≥ 0: the domain in between cost nothing while
-    learning). Decides nothing."""
+    retention, ``mean(first − return) / 100`` (≥ 0: the return, still learning, at most as high
+    as the first meeting; the first meeting starts from the source model). With ``quality``
+    (the same experiment's quality table) the per-seed reading must equal its ``RQ_trans
+    (return)`` column. Decides nothing."""
     first_column, again_column = (f"t_err {FIRST} ({k}) (online)" for k in (1, 2))
     rows: dict[str, Any] = {}
     for row in t_err["rows"]:
         first, again = _values(t_err, row, first_column), _values(t_err, row, again_column)
+        reading = (first - again) / 100.0
+        if quality is not None:
+            table = _values(quality, row, "RQ_trans (return)")
+            if not np.allclose(table, reading, rtol=0.0, atol=1e-12):
+                raise ValueError(f"{row!r}: RQ_trans (return) {table} is not (first − return)")
         rows[row] = {
             "first": first.tolist(),
             "return": again.tolist(),
@@ -239,7 +246,7 @@ def the_return(t_err: dict[str, Any]) -> dict[str, Any]:
             "std_return": _std(again),
             "seeds_return_not_higher": int(np.sum(again <= first)),
             "seeds": len(first),
-            "return_RQ_trans": float(np.mean(first - again) / 100.0),
+            "return_RQ_trans": float(np.mean(reading)),
         }
     return {"rows": rows}
 
@@ -261,7 +268,9 @@ def main() -> int:
     if args.step == "select":
         verdict = select(t_err)
     elif args.step == "return":
-        verdict = the_return(t_err)
+        verdict = the_return(
+            t_err, merge([_table(folder, "quality") for folder in args.experiment])
+        )
     elif args.step == "buffer":
         verdict = buffer(t_err, merge([_table(folder, "buffer") for folder in args.experiment]))
     else:

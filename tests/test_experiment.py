@@ -454,10 +454,10 @@ def test_with_experts_the_after_all_rows_name_the_expert_they_ran(
 def test_return_pairs_pair_each_return_with_the_first_meeting() -> None:
     from covio.runs.experiment.collect import return_pairs
 
-    assert return_pairs(["a (1)", "b", "a (2)", "c", "a (3)"]) == [(0, 2), (0, 4)]
-    assert return_pairs(["06 (1)", "01", "06 (2)"]) == [(0, 2)]
-    assert return_pairs(["a (1)", "a (2)", "b"]) == []  # nothing learned in between
-    assert return_pairs(["a (1)", "a (2)", "b", "a (3)"]) == [(0, 3)]
+    assert return_pairs(["a", "b", "a", "c", "a"]) == [(0, 2), (0, 4)]
+    assert return_pairs(["06", "01", "06"]) == [(0, 2)]
+    assert return_pairs(["a", "a", "b"]) == []  # nothing learned in between
+    assert return_pairs(["a", "a", "b", "a"]) == [(0, 3)]
     assert return_pairs(["a", "b", "c"]) == []
 
 

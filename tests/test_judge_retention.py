@@ -190,12 +190,21 @@ def test_the_return_reads_the_first_meeting_against_the_return() -> None:
         "t_err forest_road (online)",
         "t_err night_city (2) (online)",
     )
-    values = np.array([[[2.0, 3.0, 2.0], [1.0, 1.5, 0.5]], [[4.0, 3.0, 4.0], [1.0, 1.5, 1.5]]])
+    values = np.array([[[2.0, 3.0, 2.0], [1.0, 1.5, 0.5]], [[4.0, 3.0, 4.0], [1.0, 1.5, 1.25]]])
     table = SeedTable("t", "t", ("only-source", "covio"), columns, (0, 1), values)
-    verdict = _module().the_return(json.loads(json.dumps(table.to_dict())))
+    quality_values = np.array([[[0.0], [0.005]], [[0.0], [-0.0025]]])
+    quality = SeedTable("q", "q", table.rows, ("RQ_trans (return)",), (0, 1), quality_values)
+    as_json = [json.loads(json.dumps(t.to_dict())) for t in (table, quality)]
+    verdict = _module().the_return(*as_json)
     only, covio = verdict["rows"]["only-source"], verdict["rows"]["covio"]
     assert only["return_RQ_trans"] == 0.0 and only["seeds_return_not_higher"] == 2
-    assert covio["mean_first"] == 1.0 and covio["mean_return"] == 1.0
-    assert covio["seeds_return_not_higher"] == 1  # 0.5 <= 1.0, 1.5 > 1.0
-    assert covio["return_RQ_trans"] == pytest.approx(0.0)  # (0.5 - 0.5) / 2 / 100
-    assert covio["std_return"] == pytest.approx(np.std([0.5, 1.5], ddof=1))
+    assert covio["first"] == [1.0, 1.0] and covio["return"] == [0.5, 1.25]
+    assert covio["mean_first"] == 1.0 and covio["mean_return"] == 0.875
+    assert covio["seeds_return_not_higher"] == 1  # 0.5 <= 1.0, 1.25 > 1.0
+    assert covio["return_RQ_trans"] == pytest.approx(0.00125)  # (0.5 − 0.25) / 2 / 100
+    assert covio["std_return"] == pytest.approx(np.std([0.5, 1.25], ddof=1))
+    # A quality table that disagrees with the t_err table is refused.
+    quality_values[1, 1, 0] = 0.0025
+    wrong = SeedTable("q", "q", table.rows, ("RQ_trans (return)",), (0, 1), quality_values)
+    with pytest.raises(ValueError, match="RQ_trans"):
+        _module().the_return(as_json[0], json.loads(json.dumps(wrong.to_dict())))

@@ -140,6 +140,7 @@ class SeedTable:
             "name": self.name,
             "title": self.title,
             "units": self.units,
+            "digits": self.digits,
             "rows": list(self.rows),
             "columns": list(self.columns),
             "seeds": list(self.seeds),
@@ -149,7 +150,6 @@ class SeedTable:
             "values": [plain(v) for v in self.values],
             "lower_is_better": None if self.lower_is_better is None else list(self.lower_is_better),
             **({} if self.provenance is None else {"provenance": self.provenance}),
-            "digits": self.digits,
         }
 
     @classmethod

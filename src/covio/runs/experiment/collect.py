@@ -51,33 +51,42 @@ def _scale(folder: Path) -> float:
     return float("nan") if ratio is None else ratio
 
 
-def sequence_labels(spec: ExperimentSpec) -> list[str]:
-    """Column labels of the spec's sequences, the same for every seed: the domain of a
-    ``synth:`` spec, the folder name of a path (numbered where they repeat)."""
+def _domains(spec: ExperimentSpec) -> list[str]:
+    """The domain of each ``synth:`` sequence, the folder name of each path, unnumbered."""
     from covio.specs import parse_synthetic_spec, safe_name
 
-    labels = []
-    for sequence in spec.sequences:
-        if sequence.startswith("synth:"):
-            labels.append(parse_synthetic_spec(sequence).domain)
-        else:
-            labels.append(safe_name(Path(sequence).name or sequence))
+    return [
+        parse_synthetic_spec(sequence).domain
+        if sequence.startswith("synth:")
+        else safe_name(Path(sequence).name or sequence)
+        for sequence in spec.sequences
+    ]
+
+
+def _numbered(labels: list[str]) -> list[str]:
+    """``labels`` with ``" (k)"`` after each one that repeats (its k-th meeting)."""
     return [
         f"{label} ({labels[: k + 1].count(label)})" if labels.count(label) > 1 else label
         for k, label in enumerate(labels)
     ]
 
 
-def return_pairs(names: list[str]) -> list[tuple[int, int]]:
+def sequence_labels(spec: ExperimentSpec) -> list[str]:
+    """Column labels of the spec's sequences, the same for every seed: the domain of a
+    ``synth:`` spec, the folder name of a path (numbered where they repeat)."""
+    return _numbered(_domains(spec))
+
+
+def return_pairs(domains: list[str]) -> list[tuple[int, int]]:
     """``(first, again)`` index pairs of the sequences that meet a domain again after another
-    domain was learned in between: each later meeting is paired with the domain's first one.
-    Labels compare without the ``" (k)"`` that :func:`sequence_labels` adds where they repeat;
-    a domain met twice in a row, with nothing in between, is no return."""
-    bases = [re.sub(r" \(\d+\)$", "", name) for name in names]
+    domain was learned in between (``domains``: one label per sequence, unnumbered; a
+    ``synth:`` domain with another seed is the same domain): each later meeting is paired with
+    the domain's first one. A domain met twice in a row, with nothing in between, is no
+    return."""
     pairs = []
-    for again, base in enumerate(bases):
-        first = bases.index(base)
-        if first < again and any(other != base for other in bases[first + 1 : again]):
+    for again, domain in enumerate(domains):
+        first = domains.index(domain)
+        if first < again and any(other != domain for other in domains[first + 1 : again]):
             pairs.append((first, again))
     return pairs
 
@@ -87,9 +96,10 @@ def _continual_cells(spec: ExperimentSpec, directory: Path) -> tuple[list[str], 
     online = [_metrics(f) for f in _sequence_folders(directory)]
     after_dir = directory / "after"
     after = [_metrics(f) for f in _sequence_folders(after_dir)] if after_dir.is_dir() else []
-    names = sequence_labels(spec)
-    if len(names) != len(online):  # a path spec that holds several sequences (a KITTI root)
-        names = [str(m["sequence"]) for m in online]
+    domains = _domains(spec)
+    if len(domains) != len(online):  # a path spec that holds several sequences (a KITTI root)
+        domains = [str(m["sequence"]) for m in online]
+    names = _numbered(domains)
     columns: list[str] = []
     values: list[float] = []
     for key, unit in (("t_err_percent", "t_err"), ("r_err_deg_per_100m", "r_err")):
@@ -117,8 +127,8 @@ def _continual_cells(spec: ExperimentSpec, directory: Path) -> tuple[list[str], 
         rq = retention_quality(with_, without)
     columns += ["AQ_trans", "AQ_rot", "RQ_trans", "RQ_rot"]
     values += [*aq, *rq]
-    returns = return_pairs(names)
-    if returns:  # a domain met again, still learning, after another one (CL-SLAM's setting)
+    returns = return_pairs(domains)
+    if returns:  # a domain met again, still learning, after another one
         rq_return = (float("nan"), float("nan"))
         first = [(t_online[i], r_online[i]) for i, _ in returns]
         again = [(t_online[j], r_online[j]) for _, j in returns]
@@ -253,7 +263,8 @@ def collect_tables(spec: ExperimentSpec, out: str | Path) -> list[SeedTable]:
         "quality": "AQ: 1 − mean online error / (100 % or 180°); RQ: mean (online error − "
         "error after all, frozen) over the earlier domains, and RQ (return): mean (online error "
         "the first time − online error on a return after another domain), both / (100 % or "
-        "180°); RQ ≥ 0: no forgetting",
+        "180°); RQ ≥ 0: after all, or on the return, at most the online error of the first "
+        "time",
         "transfer": "percentage points (t_err) / deg per 100 m (r_err); positive is good",
         "scale": "the estimated path's length over the true one's (1: the right scale)",
         "buffer": "frame index (full at), samples (admitted, evicted during the sequence; size "
