@@ -106,8 +106,8 @@ class SeedTable:
         return np.where(counts >= 2, np.sqrt(variance), np.nan)
 
     # ------------------------------------------------------------------ formats
-    def cell_text(self, row: int, column: int, digits: int | None = None) -> str:
-        digits = self.digits if digits is None else digits
+    def cell_text(self, row: int, column: int) -> str:
+        digits = self.digits
         mean, std, count = self.mean[row, column], self.std[row, column], self.counts[row, column]
         if count == 0:
             return "–"
