@@ -187,21 +187,26 @@ def _std(values: np.ndarray) -> float:
 
 
 def buffer(t_err: dict[str, Any], buffers: dict[str, Any]) -> dict[str, Any]:
-    """The buffer part of the rule on ``buffer25.yaml``'s ``t_err`` and ``buffer`` tables:
-    "full within the first domain" is a finite night_city "full at frame" in every seed of every
-    policy; diversity "retains better" when its mean night_city-after-all t_err is below each
-    other policy's by more than the larger of the two standard deviations."""
+    """The buffer part of the rule on ``buffer25.yaml``'s (or ``buffer15.yaml``'s, or a KITTI
+    one's) ``t_err`` and ``buffer`` tables: "full within the first domain" is a finite "full at
+    frame" of the first domain (night_city; ``06`` on KITTI 06 → 01) in every seed of every
+    policy; diversity "retains better" when its mean first-domain-after-all t_err is below each
+    other policy's by more than the larger of the two standard deviations. Beside it, deciding
+    nothing: the spread of the seed-by-seed gaps and in how many seeds diversity is lower."""
+    first = _first_domain(t_err["columns"])
     full = {
-        row: _values(buffers, row, f"buffer {FIRST}: full at frame").tolist()
+        row: _values(buffers, row, f"buffer {first}: full at frame").tolist()
         for row in (DIVERSITY, *OTHER_POLICIES)
     }
     full_ok = all(np.isfinite(v).all() for v in full.values())
-    diversity = _after(t_err, DIVERSITY)
+    after_first = f"t_err {first} (after all)"
+    diversity = _values(t_err, DIVERSITY, after_first)
     against: dict[str, Any] = {}
     for row in OTHER_POLICIES:
-        other = _after(t_err, row)
+        other = _values(t_err, row, after_first)
         margin = max(_std(diversity), _std(other))
         gap = float(np.mean(other) - np.mean(diversity))
+        paired = other - diversity
         against[row] = {
             "after_all_first": other.tolist(),
             "mean": float(np.mean(other)),
@@ -209,8 +214,12 @@ def buffer(t_err: dict[str, Any], buffers: dict[str, Any]) -> dict[str, Any]:
             "gap": gap,
             "larger_std": margin,
             "pass": bool(gap > margin),
+            # Reported, deciding nothing: the same seeds' drives compared seed by seed.
+            "paired_gap_std": _std(paired),
+            "seeds_diversity_lower": int(np.sum(paired > 0)),
         }
     return {
+        "first_domain": first,
         "full_at_frame_first": full,
         "full_within_first_domain": bool(full_ok),
         "diversity_after_all_first": diversity.tolist(),
@@ -219,6 +228,15 @@ def buffer(t_err: dict[str, Any], buffers: dict[str, Any]) -> dict[str, Any]:
         "against": against,
         "diversity_retains_better": all(v["pass"] for v in against.values()),
     }
+
+
+def _first_domain(columns: list[str]) -> str:
+    """The first domain of a continual table: its first ``t_err D (online)`` column's D
+    (night_city on the synthetic drives, ``06`` on KITTI 06 → 01)."""
+    for column in columns:
+        if column.startswith("t_err ") and column.endswith(" (online)"):
+            return column.removeprefix("t_err ").removesuffix(" (online)")
+    raise ValueError(f"no 't_err D (online)' column among {columns}")
 
 
 def the_return(t_err: dict[str, Any], quality: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -176,12 +176,36 @@ def test_buffer_rule_by_hand() -> None:
     fifo, reservoir = verdict["against"]["fifo N=25"], verdict["against"]["reservoir N=25"]
     assert fifo["gap"] == pytest.approx(4.0) and fifo["pass"] is True
     assert reservoir["larger_std"] == pytest.approx(2**0.5) and reservoir["pass"] is False
+    # seed by seed: fifo − diversity = 4, 4 (spread 0); reservoir − diversity = 2, 0
+    assert fifo["paired_gap_std"] == pytest.approx(0.0) and fifo["seeds_diversity_lower"] == 2
+    assert reservoir["paired_gap_std"] == pytest.approx(2**0.5)
+    assert reservoir["seeds_diversity_lower"] == 1
     assert verdict["diversity_retains_better"] is False
     after["reservoir N=25"] = [6.0, 6.0]
     full["fifo N=25"] = [26.0, None]  # one seed never full: the first condition fails
     verdict = judge.buffer(*_buffer_tables(after, full))
     assert verdict["diversity_retains_better"] is True
     assert verdict["full_within_first_domain"] is False
+
+
+def test_buffer_rule_finds_the_first_domain_of_a_kitti_table() -> None:
+    judge = _module()
+    rows = ("diversity N=25", "fifo N=25", "reservoir N=25")
+    columns = ("t_err 06 (online)", "t_err 01 (online)", "t_err 06 (after all)")
+    after = {"diversity N=25": (1.0, 1.5), "fifo N=25": (4.0, 5.0), "reservoir N=25": (3.0, 4.0)}
+    values = np.array([[[1.0, 2.0, after[r][s]] for r in rows] for s in range(2)])
+    t_err = SeedTable("t", "t", rows, columns, (0, 1), values)
+    full = SeedTable(
+        "b", "b", rows, ("buffer 06: full at frame",), (0, 1), np.full((2, 3, 1), 26.0)
+    )
+    as_json = [json.loads(json.dumps(t.to_dict())) for t in (t_err, full)]
+    verdict = judge.buffer(*as_json)
+    assert verdict["first_domain"] == "06" and verdict["full_within_first_domain"] is True
+    assert verdict["diversity_mean"] == pytest.approx(1.25)
+    assert verdict["against"]["reservoir N=25"]["gap"] == pytest.approx(2.25)
+    assert verdict["diversity_retains_better"] is True  # gaps 3.25, 2.25 > spreads 0.71
+    with pytest.raises(ValueError, match="online"):
+        judge.buffer({**as_json[0], "columns": ["t_err 06 (after all)"]}, as_json[1])
 
 
 def test_the_return_reads_the_first_meeting_against_the_return() -> None:
