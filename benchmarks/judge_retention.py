@@ -4,11 +4,12 @@
 candidates (retention ratio: night_city after all ÷ only-source's night_city, mean over the
 seeds; eligible only with online t_err ≤ 1.25 × no-replay's on each domain, in the mean).
 ``confirm``: the held-out experiment (``confirm.yaml``, seeds 2–6) → whether the winner becomes
-the default, and issue 25's targets read off the same tables. ``buffer``: the buffer experiment
-(``buffer25.yaml``) → whether the buffer is full within the first domain in every seed, and
-whether the diversity policy retains better than FIFO and reservoir by more than the seeds'
-spread. ``return``: a revisit experiment (``revisit.yaml``) → the revisited domain's online
-error the first time and on the return, per variant (decides nothing). ``next``: the next round
+the default, and issue 25's targets read off the same tables. ``buffer``: a buffer experiment
+(``buffer25.yaml``; round 15's ``buffer15.yaml``, ``kitti_buffer15.yaml``) → whether the
+buffer is full within the first domain in every seed, and whether the diversity policy retains
+better than FIFO and reservoir by more than the seeds' spread. ``return``: a revisit experiment
+(``revisit.yaml``) → the revisited domain's online error the first time and on the return, per
+variant (decides nothing). ``next``: the next round
 (``next.yaml``, seeds 7–11, every mode with the IMU's length) → RULE.md "Next round": the
 candidate becomes the default only if it meets conditions (1)–(4), and ``--pose-length imu``
 alone only if the paper's CoVIO with it meets (1) and (2). Each writes its verdict with every
