@@ -495,6 +495,24 @@ def test_demo_modes_default_to_the_retaining_learner_and_the_paper_s_on_request(
     assert paper["only-source"] == OnlineConfig(adapt=False)
 
 
+def test_the_library_s_default_learner_is_the_command_line_s():
+    from covio.cli import build_parser
+    from covio.cli.options import learner_config
+    from covio.online.defaults import retention_online_config
+
+    argv = ["adapt", "synth:sunny_city", "--checkpoint", "shipped", "--out", "x"]
+    for mode in ("covio", "no-replay", "only-source"):
+        cli = learner_config(build_parser().parse_args([*argv, "--mode", mode]))
+        paper = learner_config(
+            build_parser().parse_args([*argv, "--mode", mode, "--paper-settings"])
+        )
+        assert cli == retention_online_config(paper, mode), mode
+    assert retention_online_config(OnlineConfig()) == retention_online_config(
+        OnlineConfig(), "covio"
+    )
+    assert retention_online_config(OnlineConfig(), "imu") == OnlineConfig()  # a baseline: none
+
+
 @pytest.mark.slow
 def test_demo_runs(networks, tmp_path):
     from covio.cli import main

@@ -48,11 +48,14 @@ RETENTION_REPLAY: dict[str, Any] = {
 }
 
 
-def retention_online_config(config: OnlineConfig) -> OnlineConfig:
-    """``config`` with :data:`RETENTION_LEARNER` and :data:`RETENTION_REPLAY` in place of its
-    own values of those fields."""
-    replay = dataclasses.replace(config.replay, **RETENTION_REPLAY)
-    return dataclasses.replace(config, replay=replay, **RETENTION_LEARNER)
+def retention_online_config(config: OnlineConfig, mode: str = "covio") -> OnlineConfig:
+    """``config`` with the synchronous commands' defaults for ``mode`` (:func:`mode_defaults`;
+    the covio mode: :data:`RETENTION_LEARNER` and :data:`RETENTION_REPLAY`) in place of its own
+    values of those fields."""
+    learner, replay = mode_defaults(mode)
+    return dataclasses.replace(
+        config, replay=dataclasses.replace(config.replay, **replay), **learner
+    )
 
 
 def mode_defaults(mode: str) -> tuple[dict[str, Any], dict[str, Any]]:

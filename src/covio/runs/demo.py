@@ -41,7 +41,7 @@ from covio.data.frame import FrameList
 from covio.io import atomic_write_text
 from covio.models.bundle import Networks
 from covio.online import Learner, OnlineConfig
-from covio.online.defaults import mode_defaults
+from covio.online.defaults import retention_online_config
 from covio.provenance import provenance
 from covio.runs.adapt import learner_metrics
 from covio.runs.record import SequenceRecord, sequence_metrics, write_sequence_folder
@@ -97,12 +97,7 @@ def demo_configs(settings: DemoSettings) -> dict[str, OnlineConfig]:
     }
     if settings.paper_settings:
         return configs
-    defaults = {}
-    for mode, config in configs.items():
-        learner, replay = mode_defaults(mode)
-        replay_config = dataclasses.replace(config.replay, **replay)
-        defaults[mode] = dataclasses.replace(config, replay=replay_config, **learner)
-    return defaults
+    return {mode: retention_online_config(config, mode) for mode, config in configs.items()}
 
 
 def _cell(metrics: dict[str, Any]) -> list[float] | None:
